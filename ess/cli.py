@@ -31,6 +31,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "tools.identify",  # ess experiment, ess identify
     "tools.soak",  # ess soak
     "tools.bench",  # ess bench NAME
+    "tools.demo",  # ess demo
 )
 
 log = logging.getLogger("ess")

@@ -10,7 +10,7 @@ from ess.config import load
 
 # (config file stem, module, dataclass, top-level table or None)
 KNOWN_CONFIGS: tuple[tuple[str, str, str, str | None], ...] = (
-    ("bus", "ess.bus", "BusConfig", None),
+    ("bus", "ess.messages", "BusConfig", None),
     ("plant", "plant_sim.params", "PlantParams", None),
     ("controllers", "supervisor.params", "ControllerParams", None),
     ("ess", "supervisor.ess_params", "EssParams", None),

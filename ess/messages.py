@@ -1,0 +1,511 @@
+"""The CAN message layer both the plant and the supervisor import.
+
+The DBC file (``dbc/ess.dbc``) is the single source of truth: it is loaded once
+with cantools (``strict=True``) and every frame is packed and unpacked from its
+signal definitions - start bit, length, sign, scale, offset, minimum, maximum.
+No byte is packed by hand anywhere else.  Because cantools' own encode/decode
+costs tens of microseconds a frame, :class:`MessageCodec` precompiles each
+message's Intel-order signals into shift/mask tuples taken from the cantools
+objects; ``tests/test_messages.py`` checks it against cantools bit for bit.
+
+Protection (messages that have ``Crc`` and ``Counter`` signals):
+
+* 4-bit rolling counter, +1 per transmission;
+* CRC-8 SAE J1850 (polynomial 0x1D, init 0xFF, final XOR 0xFF - the CRC of
+  AUTOSAR E2E profile 1) over the four identifier bytes (big-endian 29-bit id,
+  the "data ID") followed by payload bytes 1..7 (byte 0 is the CRC itself).
+
+Receiving (:class:`Receiver`): a frame is *rejected, never clamped* when its
+identifier is unknown, it is not a 29-bit data frame, its DLC differs from the
+DBC (``allow_excess=False`` in cantools' terms), its CRC is wrong, its counter
+repeats or jumps by more than ``max_counter_delta``, or any signal lies outside
+the DBC's [minimum, maximum] (J1939 "not available" raw values fall outside
+too).  Every rejection is counted per message and per reason and nothing raises
+out of :meth:`Receiver.receive`.
+
+:class:`ReceiveMonitor` gives each expected message its DBC cycle time and marks
+it stale once ``stale_after_periods`` periods pass without an accepted frame.
+Time is always the frame timestamps passed in; nothing here reads a clock.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter as _Counter
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import can
+import cantools
+
+from ess import paths
+from ess.config import param
+
+log = logging.getLogger(__name__)
+
+CRC_SIGNAL = "Crc"
+COUNTER_SIGNAL = "Counter"
+
+# Rejection reasons, in the order the receive path tests them.
+REASONS: tuple[str, ...] = (
+    "not_data_frame",  # error or remote frame
+    "unknown_id",  # identifier (or 11-bit frame) not in the DBC
+    "wrong_dlc",  # DLC differs from the DBC length
+    "bad_crc",
+    "counter_repeat",  # same counter as the last accepted frame
+    "counter_jump",  # counter advanced by more than max_counter_delta
+    "implausible",  # a signal outside the DBC's [min, max]
+)
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    """Receive-path settings (``[monitor]`` in ``config/bus.toml``)."""
+
+    stale_after_periods: int = param(1, 100)
+    max_counter_delta: int = param(1, 14)
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """``config/bus.toml``: message-layer settings shared by both nodes."""
+
+    monitor: MonitorConfig
+
+
+def load_bus_config(*paths_: str | Path) -> BusConfig:
+    """Load ``config/bus.toml`` (or the given files, merged)."""
+    from ess.config import load
+
+    return load(BusConfig, *(paths_ or (paths.config_file("bus"),)))
+
+
+# --------------------------------------------------------------------------- CRC
+
+
+def _crc8_table(poly: int) -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_CRC8_J1850 = _crc8_table(0x1D)
+
+
+def crc8_j1850(data: bytes | bytearray | Iterable[int], init: int = 0xFF) -> int:
+    """CRC-8 SAE J1850: poly 0x1D, init 0xFF, final XOR 0xFF (check value of b"123456789" is 0x4B)."""
+    crc = init
+    t = _CRC8_J1850
+    for b in data:
+        crc = t[crc ^ b]
+    return crc ^ 0xFF
+
+
+def _frame_crc(frame_id: int, data: bytes | bytearray) -> int:
+    crc = 0xFF
+    t = _CRC8_J1850
+    for b in frame_id.to_bytes(4, "big"):
+        crc = t[crc ^ b]
+    for b in data[1:]:
+        crc = t[crc ^ b]
+    return crc ^ 0xFF
+
+
+# --------------------------------------------------------------------------- codec
+
+
+class EncodeError(ValueError):
+    """A value cannot be encoded: missing, unknown, or outside the DBC range."""
+
+
+@dataclass(frozen=True)
+class SignalDef:
+    name: str
+    start: int
+    length: int
+    signed: bool
+    scale: float
+    offset: float
+    minimum: float
+    maximum: float
+    is_int: bool  # scale and offset are integers: decode returns int
+    choices: Mapping[int, str] | None
+    unit: str
+    comment: str
+
+    @property
+    def mask(self) -> int:
+        return (1 << self.length) - 1
+
+
+@dataclass(frozen=True)
+class MessageDef:
+    name: str
+    frame_id: int
+    dlc: int
+    sender: str
+    cycle_time_s: float
+    protected: bool
+    signals: tuple[SignalDef, ...]
+    comment: str
+
+    @property
+    def signal_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.signals)
+
+
+class MessageCodec:
+    """Precompiled encode/decode of every DBC message (Intel byte order only)."""
+
+    def __init__(self, db: cantools.database.can.Database) -> None:
+        self.db = db
+        self.by_name: dict[str, MessageDef] = {}
+        self.by_id: dict[int, MessageDef] = {}
+        for m in db.messages:
+            if not m.is_extended_frame:
+                raise ValueError(f"DBC message {m.name}: only 29-bit (J1939) identifiers are used")
+            sigs = []
+            for s in m.signals:
+                if s.byte_order != "little_endian":
+                    raise ValueError(f"DBC signal {m.name}.{s.name}: only Intel (little-endian) byte order is supported")
+                if s.minimum is None or s.maximum is None:
+                    raise ValueError(f"DBC signal {m.name}.{s.name}: needs a [min|max] range (plausibility)")
+                choices = {int(k): str(v) for k, v in s.choices.items()} if s.choices else None
+                scale, offset = s.scale, s.offset
+                sigs.append(
+                    SignalDef(
+                        name=s.name,
+                        start=s.start,
+                        length=s.length,
+                        signed=s.is_signed,
+                        scale=scale,
+                        offset=offset,
+                        minimum=float(s.minimum),
+                        maximum=float(s.maximum),
+                        is_int=float(scale).is_integer() and float(offset).is_integer(),
+                        choices=choices,
+                        unit=s.unit or "",
+                        comment=s.comment or "",
+                    )
+                )
+            names = {s.name for s in sigs}
+            protected = CRC_SIGNAL in names and COUNTER_SIGNAL in names
+            if protected:
+                crc = next(s for s in sigs if s.name == CRC_SIGNAL)
+                if (crc.start, crc.length) != (0, 8):
+                    raise ValueError(f"DBC message {m.name}: Crc must be byte 0")
+            md = MessageDef(
+                name=m.name,
+                frame_id=m.frame_id,
+                dlc=m.length,
+                sender=(m.senders or [""])[0],
+                cycle_time_s=(m.cycle_time or 0) / 1000.0,
+                protected=protected,
+                signals=tuple(sigs),
+                comment=m.comment or "",
+            )
+            self.by_name[md.name] = md
+            self.by_id[md.frame_id] = md
+        # the bits no signal covers are sent as 1 (J1939 "not available")
+        self._fill: dict[str, int] = {}
+        for md in self.by_name.values():
+            used = 0
+            for s in md.signals:
+                used |= s.mask << s.start
+            self._fill[md.name] = ((1 << (8 * md.dlc)) - 1) & ~used
+
+    # ------------------------------------------------------------------ encode
+    def encode(self, name: str, values: Mapping[str, Any], counter: int | None = None) -> bytes:
+        """Pack physical ``values`` of message ``name`` into its payload.
+
+        For a protected message ``counter`` is required and ``Crc`` is computed;
+        ``values`` must then not contain ``Crc`` or ``Counter``.  Every other
+        signal of a protected message must be given; in a J1939 standard
+        message a missing signal is sent as "not available" (all ones).
+
+        Raises
+        ------
+        EncodeError
+            Unknown message or signal, missing signal, or a value outside the
+            DBC's [min, max] - values are never clamped.
+        """
+        md = self.by_name.get(name)
+        if md is None:
+            raise EncodeError(f"unknown message {name!r}")
+        word = self._fill[name]
+        given = set(values)
+        for s in md.signals:
+            if s.name == CRC_SIGNAL and md.protected:
+                continue
+            if s.name == COUNTER_SIGNAL and md.protected:
+                if counter is None:
+                    raise EncodeError(f"{name}: counter required for a protected message")
+                raw = counter & 0xF
+            elif s.name in values:
+                raw = self._to_raw(md, s, values[s.name])
+                given.discard(s.name)
+            elif md.protected:
+                raise EncodeError(f"{name}: missing signal {s.name}")
+            else:
+                raw = s.mask  # not available
+            word |= (raw & s.mask) << s.start
+        given.discard(CRC_SIGNAL)
+        given.discard(COUNTER_SIGNAL)
+        if given:
+            raise EncodeError(f"{name}: unknown signal(s) {', '.join(sorted(given))}")
+        data = bytearray(word.to_bytes(md.dlc, "little"))
+        if md.protected:
+            data[0] = _frame_crc(md.frame_id, data)
+        return bytes(data)
+
+    @staticmethod
+    def _to_raw(md: MessageDef, s: SignalDef, value: Any) -> int:
+        if isinstance(value, str):
+            if not s.choices:
+                raise EncodeError(f"{md.name}.{s.name}: {value!r} is not a number")
+            inv = {v: k for k, v in s.choices.items()}
+            if value not in inv:
+                raise EncodeError(f"{md.name}.{s.name}: {value!r} is not one of {', '.join(inv)}")
+            value = inv[value]
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise EncodeError(f"{md.name}.{s.name}: {value!r} is not a number") from None
+        if not (v == v) or v < s.minimum - 0.5 * s.scale or v > s.maximum + 0.5 * s.scale:
+            raise EncodeError(f"{md.name}.{s.name}: {value!r} outside [{s.minimum}, {s.maximum}] {s.unit}".rstrip())
+        raw = round((v - s.offset) / s.scale)
+        lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.signed else (0, s.mask)
+        raw = min(max(raw, lo), hi)  # only the half-LSB rounding margin can land here
+        return raw
+
+    # ------------------------------------------------------------------ decode
+    def decode_raw(self, md: MessageDef, data: bytes | bytearray) -> dict[str, float | int | None]:
+        """Unpack ``data`` into physical values without any plausibility check.
+
+        In a J1939 standard message (unprotected) a signal of two or more bits
+        whose raw value is all ones is "not available" and decodes as None.
+        """
+        word = int.from_bytes(data[: md.dlc], "little")
+        out: dict[str, float | int | None] = {}
+        na_ok = not md.protected
+        for s in md.signals:
+            raw = (word >> s.start) & s.mask
+            if na_ok and s.length >= 2 and raw == s.mask:
+                out[s.name] = None
+                continue
+            if s.signed and raw >> (s.length - 1):
+                raw -= 1 << s.length
+            if s.is_int:
+                out[s.name] = int(raw * s.scale + s.offset)
+            else:
+                out[s.name] = raw * s.scale + s.offset
+        return out
+
+    def implausible_signal(self, md: MessageDef, values: Mapping[str, float | int]) -> str | None:
+        """Name of the first signal outside its DBC [min, max], or None."""
+        for s in md.signals:
+            v = values[s.name]
+            if v is None:  # J1939 not available
+                continue
+            # half an LSB of tolerance: the range ends are often not on the raw grid
+            tol = 0.5 * s.scale
+            if v < s.minimum - tol or v > s.maximum + tol:
+                return s.name
+        return None
+
+    def check_crc(self, md: MessageDef, data: bytes | bytearray) -> bool:
+        return not md.protected or data[0] == _frame_crc(md.frame_id, data)
+
+
+@lru_cache(maxsize=4)
+def _load(path: str) -> MessageCodec:
+    db = cantools.database.load_file(path, strict=True)
+    return MessageCodec(db)
+
+
+def load_codec(path: str | Path | None = None) -> MessageCodec:
+    """The codec of the project's DBC (loaded once per path and cached)."""
+    return _load(str(path or paths.dbc_path()))
+
+
+# --------------------------------------------------------------------------- send side
+
+
+class Transmitter:
+    """Builds :class:`can.Message` frames for one node, keeping its rolling counters."""
+
+    def __init__(self, codec: MessageCodec, node: str | None = None) -> None:
+        self.codec = codec
+        self.node = node
+        self._counters: dict[str, int] = {}
+
+    def frame(self, name: str, values: Mapping[str, Any], timestamp: float = 0.0) -> can.Message:
+        md = self.codec.by_name.get(name)
+        if md is None:
+            raise EncodeError(f"unknown message {name!r}")
+        if self.node is not None and md.sender != self.node:
+            raise EncodeError(f"{name} is transmitted by {md.sender}, not {self.node}")
+        ctr = None
+        if md.protected:
+            ctr = (self._counters.get(name, -1) + 1) & 0xF
+        data = self.codec.encode(name, values, ctr)
+        if ctr is not None:
+            self._counters[name] = ctr
+        return can.Message(arbitration_id=md.frame_id, is_extended_id=True, data=data, timestamp=timestamp)
+
+
+# --------------------------------------------------------------------------- receive side
+
+
+@dataclass(frozen=True)
+class Decoded:
+    """An accepted frame."""
+
+    name: str
+    timestamp: float
+    signals: dict[str, float | int]
+
+
+@dataclass(frozen=True)
+class Rejected:
+    """A rejected frame and why."""
+
+    reason: str
+    frame_id: int
+    timestamp: float
+    name: str | None = None
+    detail: str = ""
+
+
+class Receiver:
+    """The receive path: decode, check DLC/CRC/counter/range, count rejections.
+
+    Parameters
+    ----------
+    codec
+        The project's :class:`MessageCodec`.
+    max_counter_delta
+        Largest accepted counter advance (1 = no frame may be lost; 3 tolerates
+        two lost frames in a row, as AUTOSAR E2E's MaxDeltaCounter).
+    accept
+        Optional set of message names this node listens to; other known
+        messages (e.g. its own transmissions echoed back) are ignored quietly
+        and counted as ``ignored``.
+    """
+
+    def __init__(self, codec: MessageCodec, max_counter_delta: int = 3, accept: Iterable[str] | None = None) -> None:
+        self.codec = codec
+        self.max_counter_delta = max_counter_delta
+        self.accept = frozenset(accept) if accept is not None else None
+        self._last_counter: dict[str, int] = {}
+        self.accepted: _Counter[str] = _Counter()
+        self.rejected: _Counter[tuple[str, str]] = _Counter()  # (message name or hex id, reason)
+        self.ignored = 0
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(self.rejected.values())
+
+    def rejected_by_reason(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for (_, reason), n in self.rejected.items():
+            out[reason] = out.get(reason, 0) + n
+        return out
+
+    def _reject(self, reason: str, frame_id: int, ts: float, name: str | None, detail: str = "") -> Rejected:
+        self.rejected[(name or f"0x{frame_id:X}", reason)] += 1
+        log.debug("rejected frame 0x%X (%s): %s %s", frame_id, name, reason, detail)
+        return Rejected(reason, frame_id, ts, name, detail)
+
+    def receive(self, msg: can.Message) -> Decoded | Rejected | None:
+        """Check and decode one frame.  Never raises for any frame content.
+
+        Returns a :class:`Decoded` for an accepted frame, a :class:`Rejected`
+        for a rejected one, and None for a valid frame this node does not
+        listen to.
+        """
+        try:
+            return self._receive(msg)
+        except Exception as exc:  # defensive: a receive path must not die on a frame
+            fid = getattr(msg, "arbitration_id", -1)
+            return self._reject("not_data_frame", fid if isinstance(fid, int) else -1, 0.0, None, repr(exc))
+
+    def _receive(self, msg: can.Message) -> Decoded | Rejected | None:
+        ts = float(msg.timestamp or 0.0)
+        fid = msg.arbitration_id
+        if msg.is_error_frame or msg.is_remote_frame:
+            return self._reject("not_data_frame", fid, ts, None)
+        md = self.codec.by_id.get(fid) if msg.is_extended_id else None
+        if md is None:
+            return self._reject("unknown_id", fid, ts, None)
+        if self.accept is not None and md.name not in self.accept:
+            self.ignored += 1
+            return None
+        data = msg.data
+        if msg.dlc != md.dlc or len(data) != md.dlc:
+            return self._reject("wrong_dlc", fid, ts, md.name, f"dlc {msg.dlc}, expected {md.dlc}")
+        if md.protected and not self.codec.check_crc(md, data):
+            return self._reject("bad_crc", fid, ts, md.name)
+        values = self.codec.decode_raw(md, data)
+        if md.protected:
+            ctr = int(values[COUNTER_SIGNAL])
+            last = self._last_counter.get(md.name)
+            self._last_counter[md.name] = ctr  # resynchronise on whatever arrived
+            if last is not None:
+                delta = (ctr - last) & 0xF
+                if delta == 0:
+                    return self._reject("counter_repeat", fid, ts, md.name, f"counter {ctr}")
+                if delta > self.max_counter_delta:
+                    return self._reject("counter_jump", fid, ts, md.name, f"counter {last} -> {ctr}")
+        bad = self.codec.implausible_signal(md, values)
+        if bad is not None:
+            return self._reject("implausible", fid, ts, md.name, f"{bad} = {values[bad]}")
+        self.accepted[md.name] += 1
+        return Decoded(md.name, ts, values)
+
+
+class ReceiveMonitor:
+    """Marks expected messages stale after ``stale_after_periods`` missed periods.
+
+    A message never received is stale from the start.  Time is whatever the
+    caller passes: the timestamps of received frames (or, for a node that has
+    its own time base, e.g. the plant's step clock).
+    """
+
+    def __init__(self, periods_s: Mapping[str, float], stale_after_periods: int = 3) -> None:
+        for name, p in periods_s.items():
+            if p <= 0:
+                raise ValueError(f"message {name}: period must be > 0 to be monitored")
+        self.periods_s = dict(periods_s)
+        self.stale_after_periods = stale_after_periods
+        self.last_rx: dict[str, float] = {}
+        self.latest: dict[str, Decoded] = {}
+
+    @classmethod
+    def for_messages(cls, codec: MessageCodec, names: Iterable[str], stale_after_periods: int = 3) -> ReceiveMonitor:
+        return cls({n: codec.by_name[n].cycle_time_s for n in names}, stale_after_periods)
+
+    def update(self, decoded: Decoded) -> None:
+        if decoded.name in self.periods_s:
+            self.last_rx[decoded.name] = decoded.timestamp
+            self.latest[decoded.name] = decoded
+
+    def is_stale(self, name: str, now: float) -> bool:
+        last = self.last_rx.get(name)
+        if last is None:
+            return True
+        return (now - last) > self.stale_after_periods * self.periods_s[name] + 1e-9
+
+    def stale(self, now: float) -> frozenset[str]:
+        return frozenset(n for n in self.periods_s if self.is_stale(n, now))
+
+    def value(self, name: str, signal: str) -> float | int | None:
+        d = self.latest.get(name)
+        return None if d is None else d.signals[signal]
