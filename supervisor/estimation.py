@@ -1,0 +1,259 @@
+"""State estimation for the supervisor (filterpy).
+
+* :class:`CrankKalman` - crank angle, speed and acceleration from the quantised
+  60-2 tooth-wheel angle.  The inverse model (eq. (42)) and the adaptive law
+  (eq. (43)-(49)) use its estimates, never the plant's true states.
+* :class:`SocEstimator` - state of charge from battery current and terminal
+  voltage with the OCV map (eq. (39)-(40)); the supervisor never sees the
+  plant's true SoC.
+
+Both are pure and clock-free: time comes from the measurement timestamps.
+
+How the tooth signal is used
+----------------------------
+The bus carries the angle of the last tooth edge the ECU saw (0-720 deg after
+cam sync, NaN before).  Sampled at the control rate that is a staircase, and
+treating every sample as "angle = staircase value" would give a sawtooth error
+of a full tooth pitch that is anything but white noise.  The filter instead uses
+what a tooth signal really says:
+
+* when the value changes, an edge happened during the last sample interval, so
+  the angle now is the edge angle plus the distance travelled since - on average
+  half of ``omega * dt`` (clipped to the next tooth), with the variance of a
+  uniform delay (``(omega dt)^2 / 12``) plus the wheel's tooth spacing error;
+* when it does not change, the crank has not reached the next edge (one pitch
+  on, three pitches across the missing-tooth gap): a predicted angle beyond that
+  edge is pulled back to it (and one behind the last edge forward to it), which
+  is what brings the speed estimate down to zero when the engine stops;
+* the 720 deg wrap is removed by unwrapping each reading against the prediction;
+* before sync (NaN) the filter is not running; ``speed_hint_rpm`` (the bus speed
+  signal) seeds the speed when sync arrives.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter
+
+from supervisor.params import BatteryModel, CrankKalmanSettings, SocEstimatorSettings
+
+__all__ = ["CrankEstimate", "CrankKalman", "SocEstimate", "SocEstimator", "ocv_V", "docv_dsoc_V"]
+
+log = logging.getLogger(__name__)
+
+_CYCLE = 4.0 * math.pi  # 720 deg
+
+
+@dataclass(frozen=True)
+class CrankEstimate:
+    """Filtered crank state; ``synced`` False means angle and acceleration are unknown."""
+
+    t_s: float
+    synced: bool
+    theta_deg: float  # 0-720, NaN before sync
+    omega_rad_s: float
+    alpha_rad_s2: float
+    omega_std_rad_s: float
+
+    @property
+    def speed_rpm(self) -> float:
+        return self.omega_rad_s * 30.0 / math.pi
+
+
+def _white_jerk_q(dt: float, psd: float) -> np.ndarray:
+    """Discrete process noise of a constant-acceleration model driven by white jerk."""
+    return psd * np.array(
+        [
+            [dt**5 / 20.0, dt**4 / 8.0, dt**3 / 6.0],
+            [dt**4 / 8.0, dt**3 / 3.0, dt**2 / 2.0],
+            [dt**3 / 6.0, dt**2 / 2.0, dt],
+        ]
+    )
+
+
+class CrankKalman:
+    """Kalman filter on [theta, omega, alpha] (rad, rad/s, rad/s^2) from the tooth angle.
+
+    Parameters
+    ----------
+    settings
+        ``[crank_kf]`` of ``config/controllers.toml``.
+    """
+
+    def __init__(self, settings: CrankKalmanSettings) -> None:
+        self.s = settings
+        self._pitch = math.radians(settings.tooth_pitch_deg)
+        self._floor_var = math.radians(settings.edge_noise_floor_deg) ** 2
+        self.kf = KalmanFilter(dim_x=3, dim_z=1)
+        self.kf.H = np.array([[1.0, 0.0, 0.0]])
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to "no sync yet"."""
+        self.synced = False
+        self._t: float | None = None
+        self._last_edge = 0.0  # unwrapped rad
+        self._last_raw = math.nan
+
+    # -------------------------------------------------------------- helpers
+
+    def _next_pitch(self, edge_rad: float) -> float:
+        """Distance from the tooth at ``edge_rad`` to the next one (3 pitches across the gap)."""
+        deg = math.degrees(edge_rad) % 360.0
+        d = abs((deg - self.s.gap_last_tooth_deg + 180.0) % 360.0 - 180.0)
+        return self._pitch * (self.s.missing_teeth + 1) if d < self.s.tooth_pitch_deg / 2 else self._pitch
+
+    def _init(self, t_s: float, z_rad: float, speed_hint_rpm: float | None) -> None:
+        w0 = 0.0 if speed_hint_rpm is None or not math.isfinite(speed_hint_rpm) else speed_hint_rpm * math.pi / 30.0
+        self.kf.x = np.array([z_rad, w0, 0.0])
+        self.kf.P = np.diag([self._pitch**2, self.s.initial_speed_std_rad_s**2, self.s.initial_accel_std_rad_s2**2])
+        self._last_edge = z_rad
+        self._t = t_s
+        self.synced = True
+
+    def _estimate(self, t_s: float) -> CrankEstimate:
+        x = self.kf.x
+        return CrankEstimate(
+            t_s=t_s,
+            synced=True,
+            theta_deg=math.degrees(float(x[0])) % 720.0,
+            omega_rad_s=float(x[1]),
+            alpha_rad_s2=float(x[2]),
+            omega_std_rad_s=math.sqrt(max(float(self.kf.P[1, 1]), 0.0)),
+        )
+
+    # -------------------------------------------------------------- the step
+
+    def update(self, t_s: float, crank_angle_deg: float, speed_hint_rpm: float | None = None) -> CrankEstimate:
+        """One measurement: tooth angle (0-720 deg, NaN before sync) at time ``t_s``.
+
+        ``speed_hint_rpm`` (the bus speed) is used only to seed the speed at
+        sync and is returned as the speed while there is no sync.
+        """
+        if not math.isfinite(crank_angle_deg):
+            if self.synced:
+                log.info("crank KF: sync lost at t=%.4f s", t_s)
+            self.reset()
+            w = 0.0 if speed_hint_rpm is None or not math.isfinite(speed_hint_rpm) else speed_hint_rpm * math.pi / 30.0
+            return CrankEstimate(t_s, False, math.nan, w, 0.0, math.inf)
+        z = math.radians(crank_angle_deg % 720.0)
+        if not self.synced or self._t is None:
+            self._init(t_s, z, speed_hint_rpm)
+            self._last_raw = crank_angle_deg
+            return self._estimate(t_s)
+        dt = t_s - self._t
+        if dt <= 0.0:
+            return self._estimate(t_s)
+        if dt > self.s.dt_max_s:
+            log.info("crank KF: %.3f s without data, re-initialised", dt)
+            self._init(t_s, z, speed_hint_rpm)
+            self._last_raw = crank_angle_deg
+            return self._estimate(t_s)
+        self._t = t_s
+
+        kf = self.kf
+        kf.F = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+        # Compression pulses are periodic in angle, so the jerk they cause grows
+        # with speed: jerk PSD scales with |omega| (stationary in the angle domain).
+        w_abs = max(abs(float(kf.x[1])), self.s.jerk_psd_speed_floor_rad_s)
+        kf.Q = _white_jerk_q(dt, self.s.jerk_psd_rad2_per_s5 * w_abs / self.s.jerk_psd_reference_speed_rad_s)
+        kf.predict()
+        th_pred = float(kf.x[0])
+        z_u = z + _CYCLE * round((th_pred - z) / _CYCLE)  # 720 deg unwrap against the prediction
+
+        if crank_angle_deg != self._last_raw:
+            # New edge during (t - dt, t]: angle now = edge + travel since the edge.
+            w = max(float(kf.x[1]), 0.0)
+            travel = min(w * dt, self._next_pitch(z_u))
+            r = travel**2 / 12.0 + self._floor_var
+            kf.update(np.array([z_u + 0.5 * travel]), R=np.array([[r]]))
+            self._last_edge = z_u
+            self._last_raw = crank_angle_deg
+        else:
+            nxt = self._last_edge + self._next_pitch(self._last_edge)
+            if th_pred > nxt:  # we would have seen the next tooth
+                kf.update(np.array([nxt]), R=np.array([[self._floor_var]]))
+            elif th_pred < self._last_edge:  # the wheel does not run backwards past an edge we saw
+                kf.update(np.array([self._last_edge]), R=np.array([[self._floor_var]]))
+        return self._estimate(t_s)
+
+
+# ===================================================================== SoC
+
+
+def ocv_V(battery: BatteryModel, soc: float) -> float:
+    """Open-circuit voltage from the OCV(SoC) table (linear, clamped at the ends)."""
+    return float(np.interp(soc, battery.soc_points, battery.ocv_V))
+
+
+def docv_dsoc_V(battery: BatteryModel, soc: float) -> float:
+    """Slope of the OCV table at ``soc`` (the segment's slope; end segments beyond the table)."""
+    pts = battery.soc_points
+    i = int(np.clip(np.searchsorted(pts, soc, side="right") - 1, 0, len(pts) - 2))
+    return (battery.ocv_V[i + 1] - battery.ocv_V[i]) / (pts[i + 1] - pts[i])
+
+
+@dataclass(frozen=True)
+class SocEstimate:
+    t_s: float
+    soc: float
+    soc_std: float
+    polarisation_V: float
+    innovation_V: float
+
+
+class SocEstimator:
+    """Extended Kalman filter on [SoC, polarisation voltage V1].
+
+    Model (eq. (39)-(40) with one RC branch)::
+
+        dSoC/dt = -I / (3600 Q)                  I discharge-positive [A], Q [Ah]
+        dV1/dt  = -V1 / tau + I R1 / tau
+        V       = OCV(SoC) - R0 I - V1
+
+    The state transition is linear (exact discretisation with the current held
+    over the interval), the measurement is nonlinear through the OCV map.
+    """
+
+    def __init__(self, battery: BatteryModel, settings: SocEstimatorSettings) -> None:
+        self.b = battery
+        self.s = settings
+        self.ekf = ExtendedKalmanFilter(dim_x=2, dim_z=1, dim_u=1)
+        self.ekf.x = np.array([settings.initial_soc, 0.0])
+        self.ekf.P = np.diag([settings.initial_soc_std**2, 0.05**2])
+        self.ekf.R = np.array([[settings.voltage_noise_std_V**2]])
+        self._t: float | None = None
+        self._i_last = 0.0
+
+    def _hx(self, x: np.ndarray, current_A: float) -> np.ndarray:
+        return np.array([ocv_V(self.b, float(x[0])) - self.b.internal_resistance_ohm * current_A - float(x[1])])
+
+    def _hj(self, x: np.ndarray, current_A: float) -> np.ndarray:  # noqa: ARG002 - filterpy passes hx args
+        return np.array([[docv_dsoc_V(self.b, float(x[0])), -1.0]])
+
+    def update(self, t_s: float, current_A: float, voltage_V: float) -> SocEstimate:
+        """One sample of battery current (discharge positive) and terminal voltage."""
+        ekf = self.ekf
+        if self._t is not None:
+            dt = t_s - self._t
+            if dt > 0.0:
+                tau = self.b.polarisation_time_constant_s
+                a = math.exp(-dt / tau)
+                ekf.F = np.array([[1.0, 0.0], [0.0, a]])
+                ekf.B = np.array([[-dt / (3600.0 * self.b.capacity_Ah)], [self.b.polarisation_resistance_ohm * (1.0 - a)]])
+                ekf.Q = np.diag([self.s.soc_process_std_per_sqrt_s**2 * dt, self.s.polarisation_process_std_V_per_sqrt_s**2 * dt])
+                ekf.predict(u=np.array([self._i_last]))
+                self._t = t_s
+        else:
+            self._t = t_s
+        self._i_last = current_A
+        innov = 0.0
+        if math.isfinite(voltage_V) and math.isfinite(current_A):
+            ekf.update(np.array([voltage_V]), self._hj, self._hx, args=(current_A,), hx_args=(current_A,))
+            innov = float(np.asarray(ekf.y).ravel()[0])
+        ekf.x[0] = min(max(float(ekf.x[0]), 0.0), 1.0)
+        return SocEstimate(t_s, float(ekf.x[0]), math.sqrt(float(ekf.P[0, 0])), float(ekf.x[1]), innov)
