@@ -1,0 +1,792 @@
+"""Compiled integrator core of the crank-angle-resolved plant ("Model 1").
+
+State, inputs and parameters are flat float64 arrays so that numba can compile
+one fixed-step RK4 loop (see README "Why numba" for the measurements).  The
+right-hand side :func:`rhs` is a pure function of (state, inputs, parameters,
+modes); discrete modes change only between RK4 sub-steps in
+:func:`handle_events`:
+
+* valve events per cylinder (IVC closes the cylinder with the intake charge,
+  EVO opens it to ambient), start of injection (latches fuel mass, ignition
+  delay (31) and premixed fraction (30));
+* pinion meshing (solenoid), over-running clutch lock/unlock (eq. (9), with
+  angular momentum conserved when it locks), engine stick/breakaway at rest;
+* 60-2 tooth-wheel edges (times interpolated inside the sub-step).
+
+Sub-step size: each control period is split into equal RK4 steps no larger than
+``integrator.max_step_deg`` of crank angle and ``integrator.max_step_s``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from plant_sim.combustion import (
+    double_wiebe_rate,
+    ignition_delay_ms,
+    mean_piston_speed,
+    pressure_rate,
+    wall_area,
+    watson_premixed_fraction,
+    woschni_coefficient,
+    woschni_gas_velocity,
+)
+from plant_sim.drivetrain import (
+    PINION_ENGAGED,
+    PINION_MESHING,
+    PINION_OUT,
+    belt_torques,
+    clutch_frees,
+    clutch_locks,
+    clutch_torque_locked,
+    dc_motor_current_rate,
+    ess_torque_target,
+    locking_speed,
+)
+from plant_sim.electrical import (
+    alternator_current,
+    alternator_max_current,
+    alternator_torque,
+    battery_ocv,
+    battery_resistance,
+    interp,
+    soc_rate,
+)
+from plant_sim.engine import (
+    crank_lever,
+    cylinder_volume,
+    cylinder_volume_derivative,
+    friction_coefficient,
+    friction_torque,
+    indicated_torque,
+    piston_acceleration_factor,
+    piston_position,
+    polytropic_pressure,
+    smooth_sign,
+)
+from plant_sim.params import PlantParams
+
+TWO_PI = 2.0 * math.pi
+FOUR_PI = 4.0 * math.pi
+DEG = math.pi / 180.0
+
+# ----------------------------------------------------------------------------- state layout
+X_THETA = 0  # crank angle of cylinder 1 [rad], unwrapped, 0 = TDC firing of cylinder 1
+X_OMEGA = 1  # engine speed [rad/s]
+X_BELT = 2  # belt stretch R1*theta1 - R2*theta2 [m]
+X_OMEGA_ALT = 3  # alternator pulley speed [rad/s]
+X_OMEGA_S = 4  # starter motor speed [rad/s]
+X_I_S = 5  # conventional starter current [A]
+X_TAU_ESS = 6  # ESS motor air-gap torque [N m]
+X_SOC = 7  # battery state of charge [-]
+X_FUEL = 8  # fuel injected, cumulative [kg]
+X_E_START = 9  # electrical energy drawn by the starter, cumulative [J]
+X_T_COOL = 10  # coolant / engine temperature [degC]
+X_P0 = 11  # cylinder pressures start here (cylinder number order 1..n) [Pa]
+N_FIXED = 11
+
+# ----------------------------------------------------------------------------- inputs
+U_SOLENOID = 0
+U_MODE = 1  # 0 = battery-fed conventional starter, 1 = ESS torque motor
+U_TAU_CMD = 2
+U_INJ = 3
+U_FUEL = 4  # kg per stroke
+U_LOAD = 5  # N m drag
+U_ALT_EN = 6
+U_VREF = 7
+U_T_AMB = 8
+U_I_LOAD = 9  # electrical load current A
+U_BELT = 10  # 1 = belt connected
+N_U = 11
+
+# ----------------------------------------------------------------------------- modes / aux
+A_T = 0  # simulated time [s]
+A_PINION = 1
+A_MESH_TIMER = 2
+A_LOCKED = 3
+A_STUCK = 4
+A_EDGE_T = 5  # time of the last real tooth edge
+A_EDGE_N = 6  # tooth index (unwrapped) of the last real tooth edge
+A_PREV_T = 7
+A_PREV_N = 8
+A_SYNC = 9  # 1 once the gap has been seen
+A_EDGES = 10  # number of real edges seen
+A_NSUB = 11  # sub-steps in the last control period
+A_RES = 12  # 0 crank-angle model, 1 mean-value model
+N_AUX = 13
+
+# per-cylinder mode table
+C_CLOSED = 0
+C_MTRAP = 1  # trapped mass [kg]
+C_PREF = 2  # reference (IVC) state for the motored pressure P* of eq. (34)
+C_VREF = 3
+C_TREF = 4
+C_BURN = 5
+C_MF = 6  # latched fuel mass [kg]
+C_TH0P = 7  # premixed start [rad, cycle position]
+C_TH0D = 8
+C_KP = 9
+C_PHI = 10
+C_TIGN = 11  # ignition delay [ms] of the last injection
+C_PMAX = 12  # peak pressure of the current cycle [Pa]
+C_PMAX_LAST = 13  # peak pressure of the last completed cycle [Pa]
+N_CYL_COLS = 14
+
+# ----------------------------------------------------------------------------- outputs of rhs
+O_TAU_IND = 0
+O_TAU_FR = 1
+O_TAU_DRIVE = 2
+O_TAU_STATIC = 3
+O_TAU_CLUTCH = 4
+O_V_BAT = 5
+O_I_BAT = 6
+O_I_ALT = 7
+O_I_START = 8  # battery-side starter current
+O_TAU_S = 9  # starter motor torque
+O_TAU_ALT = 10
+O_OMEGA_DOT = 11
+O_QIN = 12  # heat release rate, all cylinders [W]
+O_TAU_INER = 13
+O_TAU_BELT = 14
+O_OCV = 15
+N_OUT = 16
+
+# ----------------------------------------------------------------------------- parameters
+_PNAMES = (
+    "J1 JS JESS J2 RG R1 R2 KB CB NCYL RCR LROD APIS VCL CCOM BORE STROKE MREC IVC EVO SOI TRISE "
+    "GAMMA RGAS LHV AFR ETAC WAP WMP WDP WAD WMD WDD WOFF WATA WATB WATC HL WC1 WC2 TWRISE MFMAX "
+    "KFR0 AFR1 BFR1 AFR2 BFR2 AFR3 BFR3 SFAC FEPS KMIN "
+    "RS LS KS KT RC STFR SSAT "
+    "ETMAX EPMAX EILIM EKT ERW EETA ETAU EFR ENMAX "
+    "ARATED ACUT ANC ABAND ADER ATREF ADRAG "
+    "QBAT RBAT RSOC RTC SOCMIN "
+    "THC THFRAC THUA THRAD THOPEN THBAND "
+    "TOOTHN TOOTHMISS TOOTH0 "
+    "PAMB HDEG HMAX MESHDELAY ISOL LOCKTOL"
+).split()
+N_P = len(_PNAMES)
+# index constants in _PNAMES order (checked below)
+P_J1, P_JS, P_JESS, P_J2, P_RG, P_R1, P_R2, P_KB, P_CB, P_NCYL = range(10)
+(P_RCR, P_LROD, P_APIS, P_VCL, P_CCOM, P_BORE, P_STROKE, P_MREC, P_IVC, P_EVO, P_SOI, P_TRISE) = range(10, 22)
+(P_GAMMA, P_RGAS, P_LHV, P_AFR, P_ETAC, P_WAP, P_WMP, P_WDP, P_WAD, P_WMD, P_WDD, P_WOFF) = range(22, 34)
+(P_WATA, P_WATB, P_WATC, P_HL, P_WC1, P_WC2, P_TWRISE, P_MFMAX) = range(34, 42)
+(P_KFR0, P_AFR1, P_BFR1, P_AFR2, P_BFR2, P_AFR3, P_BFR3, P_SFAC, P_FEPS, P_KMIN) = range(42, 52)
+(P_RS, P_LS, P_KS, P_KT, P_RC, P_STFR, P_SSAT) = range(52, 59)
+(P_ETMAX, P_EPMAX, P_EILIM, P_EKT, P_ERW, P_EETA, P_ETAU, P_EFR, P_ENMAX) = range(59, 68)
+(P_ARATED, P_ACUT, P_ANC, P_ABAND, P_ADER, P_ATREF, P_ADRAG) = range(68, 75)
+(P_QBAT, P_RBAT, P_RSOC, P_RTC, P_SOCMIN) = range(75, 80)
+(P_THC, P_THFRAC, P_THUA, P_THRAD, P_THOPEN, P_THBAND) = range(80, 86)
+(P_TOOTHN, P_TOOTHMISS, P_TOOTH0) = range(86, 89)
+(P_PAMB, P_HDEG, P_HMAX, P_MESHDELAY, P_ISOL, P_LOCKTOL) = range(89, 95)
+assert N_P == 95
+for _i, _n in enumerate(_PNAMES):
+    assert globals()["P_" + _n] == _i, _n
+
+
+class CoreArrays:
+    """The parameter arrays the compiled core takes (built once per PlantParams)."""
+
+    def __init__(self, params: PlantParams) -> None:
+        e, b, g, c, f = params.engine, params.belt, params.gear, params.combustion, params.friction
+        s, es, a, bat, th = params.starter, params.ess_starter, params.alternator, params.battery, params.thermal
+        sen = params.sensors
+        v = {
+            "J1": params.crank_inertia_kgm2,
+            "JS": s.inertia_kgm2,
+            "JESS": es.inertia_kgm2,
+            "J2": params.alternator_inertia_kgm2,
+            "RG": g.ratio,
+            "R1": b.crank_pulley_radius_m,
+            "R2": b.alternator_pulley_radius_m,
+            "KB": b.stiffness_N_per_m,
+            "CB": b.damping_N_s_per_m,
+            "NCYL": e.cylinders,
+            "RCR": e.crank_radius_m,
+            "LROD": e.rod_length_m,
+            "APIS": math.pi / 4.0 * e.bore_m**2,
+            "VCL": (math.pi / 4.0 * e.bore_m**2 * e.stroke_m) / (e.compression_ratio - 1.0),
+            "CCOM": e.compression_ratio,
+            "BORE": e.bore_m,
+            "STROKE": e.stroke_m,
+            "MREC": e.reciprocating_mass_kg,
+            "IVC": e.ivc_deg * DEG,
+            "EVO": e.evo_deg * DEG,
+            "SOI": c.soi_deg * DEG,
+            "TRISE": e.intake_temp_rise_K,
+            "GAMMA": c.gamma,
+            "RGAS": c.gas_constant_J_per_kgK,
+            "LHV": c.fuel_lhv_J_per_kg,
+            "AFR": c.stoich_air_fuel_ratio,
+            "ETAC": c.combustion_efficiency,
+            "WAP": c.wiebe_a_premixed,
+            "WMP": c.wiebe_m_premixed,
+            "WDP": c.wiebe_duration_premixed_deg * DEG,
+            "WAD": c.wiebe_a_diffusion,
+            "WMD": c.wiebe_m_diffusion,
+            "WDD": c.wiebe_duration_diffusion_deg * DEG,
+            "WOFF": c.diffusion_start_offset_deg * DEG,
+            "WATA": c.watson_a,
+            "WATB": c.watson_b,
+            "WATC": c.watson_c,
+            "HL": 1.0 if c.heat_loss else 0.0,
+            "WC1": c.woschni_c1,
+            "WC2": c.woschni_c2_m_per_sK,
+            "TWRISE": c.wall_temp_rise_K,
+            "MFMAX": c.max_fuel_mg_per_stroke * 1e-6,
+            "KFR0": f.kfr0_Nm_per_Pa,
+            "AFR1": f.afr1_Nm,
+            "BFR1": f.bfr1_Nm_per_degC,
+            "AFR2": f.afr2_Nm_s_per_rad,
+            "BFR2": f.bfr2_Nm_s_per_rad_degC,
+            "AFR3": f.afr3_Nm_s2_per_rad2,
+            "BFR3": f.bfr3_Nm_s2_per_rad2_degC,
+            "SFAC": f.static_factor,
+            "FEPS": f.regularisation_speed_rad_s,
+            "KMIN": f.min_kfr_Nm,
+            "RS": s.armature_resistance_ohm,
+            "LS": s.inductance_H,
+            "KS": s.emf_constant_V_s_per_rad,
+            "KT": s.torque_constant_Nm_per_A,
+            "RC": s.cable_resistance_ohm,
+            "STFR": s.friction_Nm,
+            "SSAT": s.saturation_speed_rpm * math.pi / 30.0,
+            "ETMAX": es.max_torque_Nm,
+            "EPMAX": es.max_power_W,
+            "EILIM": es.dc_current_limit_A,
+            "EKT": es.torque_constant_Nm_per_A,
+            "ERW": es.winding_resistance_ohm,
+            "EETA": es.inverter_efficiency,
+            "ETAU": es.torque_time_constant_s,
+            "EFR": es.friction_Nm,
+            "ENMAX": es.max_speed_rpm * math.pi / 30.0,
+            "ARATED": a.rated_current_A,
+            "ACUT": a.cutin_speed_rpm,
+            "ANC": a.speed_constant_rpm,
+            "ABAND": a.regulation_band_V,
+            "ADER": a.derate_per_degC,
+            "ATREF": a.derate_reference_temp_C,
+            "ADRAG": a.drag_torque_Nm,
+            "QBAT": bat.capacity_Ah * 3600.0 * bat.parallel_count,
+            "RBAT": bat.internal_resistance_ohm / bat.parallel_count,
+            "RSOC": bat.resistance_soc_factor,
+            "RTC": bat.resistance_temp_coeff_per_degC,
+            "SOCMIN": bat.min_soc,
+            "THC": th.heat_capacity_J_per_K,
+            "THFRAC": th.fuel_heat_to_coolant_fraction,
+            "THUA": th.loss_conductance_W_per_K,
+            "THRAD": th.radiator_conductance_W_per_K,
+            "THOPEN": th.thermostat_open_C,
+            "THBAND": th.thermostat_band_K,
+            "TOOTHN": sen.tooth_count,
+            "TOOTHMISS": sen.missing_teeth,
+            "TOOTH0": sen.first_tooth_deg * DEG,
+            "PAMB": params.ambient.pressure_Pa,
+            "HDEG": params.integrator.max_step_deg * DEG,
+            "HMAX": params.integrator.max_step_s,
+            "MESHDELAY": g.engage_delay_s,
+            "ISOL": g.solenoid_current_A,
+            "LOCKTOL": g.lock_speed_tolerance_rad_s,
+        }
+        p = np.zeros(N_P)
+        for i, name in enumerate(_PNAMES):
+            p[i] = float(v[name])
+        self.p = p
+        # phase offset of each cylinder (by cylinder number) behind cylinder 1
+        offs = np.zeros(e.cylinders)
+        for k, cyl in enumerate(e.firing_order):
+            offs[cyl - 1] = k * e.firing_interval_deg * DEG
+        self.offsets = offs
+        self.ocv_soc = np.asarray(bat.ocv_soc, dtype=np.float64)
+        self.ocv_V = np.asarray(bat.ocv_V, dtype=np.float64)
+        self.eff_n = np.asarray(a.efficiency_speed_rpm, dtype=np.float64)
+        self.eff = np.asarray(a.efficiency, dtype=np.float64)
+
+
+@njit(cache=True)
+def cycle_position(theta: float, offset: float) -> float:
+    """A cylinder's position in its own 720 deg cycle, in [-2 pi, 2 pi), 0 = its firing TDC."""
+    y = (theta - offset + TWO_PI) % FOUR_PI
+    return y - TWO_PI
+
+
+@njit(cache=True)
+def friction_coefficients(temp_C: float, p: np.ndarray) -> tuple[float, float, float]:
+    """kfr1..kfr3 from eq. (18) at the coolant temperature."""
+    k1 = max(friction_coefficient(p[P_AFR1], p[P_BFR1], temp_C), p[P_KMIN])
+    k2 = max(friction_coefficient(p[P_AFR2], p[P_BFR2], temp_C), 0.0)
+    k3 = max(friction_coefficient(p[P_AFR3], p[P_BFR3], temp_C), 0.0)
+    return k1, k2, k3
+
+
+@njit(cache=True)
+def rhs(
+    x: np.ndarray,
+    u: np.ndarray,
+    p: np.ndarray,
+    offs: np.ndarray,
+    ocv_x: np.ndarray,
+    ocv_y: np.ndarray,
+    eff_x: np.ndarray,
+    eff_y: np.ndarray,
+    aux: np.ndarray,
+    cyl: np.ndarray,
+    dx: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Time derivatives ``dx`` of the crank-angle model and its algebraic outputs ``out``.
+
+    Pure in (x, u, p, modes): the modes (``aux``, ``cyl``) are only read.
+    """
+    ncyl = offs.shape[0]
+    theta = x[X_THETA]
+    w = x[X_OMEGA]
+    pamb = p[P_PAMB]
+    r = p[P_RCR]
+    lrod = p[P_LROD]
+    lam = lrod / r
+    apis = p[P_APIS]
+    vcl = p[P_VCL]
+    ccom = p[P_CCOM]
+    gam = p[P_GAMMA]
+    t_cool = x[X_T_COOL]
+    t_amb = u[U_T_AMB]
+
+    # --- cylinders: eq. (11)-(16), (19)-(35)
+    tau_ind = 0.0
+    sum_pg = 0.0
+    j_rec = 0.0
+    rec_w2 = 0.0
+    q_in_total = 0.0
+    mrec = p[P_MREC]
+    for c in range(ncyl):
+        ph = cycle_position(theta, offs[c])
+        lev = crank_lever(ph, lam)
+        dxdth = r * lev
+        d2x = piston_acceleration_factor(ph, r, lrod)
+        j_rec += mrec * dxdth * dxdth  # eq. (15): the theta-ddot part of the inertia force
+        rec_w2 += mrec * dxdth * d2x * w * w  # eq. (15): the theta-dot^2 part
+        if cyl[c, C_CLOSED] > 0.5:
+            pc = x[X_P0 + c]
+            tau_ind += indicated_torque(pc, pamb, apis, r, lev)  # eq. (11)
+            if pc > pamb:
+                sum_pg += pc - pamb
+            v = cylinder_volume(ph, vcl, ccom, lam)  # eq. (13)
+            dv = cylinder_volume_derivative(ph, vcl, ccom, lam) * w
+            dq = 0.0
+            if cyl[c, C_BURN] > 0.5:
+                xb = double_wiebe_rate(  # eq. (29)
+                    ph,
+                    cyl[c, C_KP],
+                    cyl[c, C_TH0P],
+                    p[P_WDP],
+                    p[P_WAP],
+                    p[P_WMP],
+                    cyl[c, C_TH0D],
+                    p[P_WDD],
+                    p[P_WAD],
+                    p[P_WMD],
+                )
+                qin = cyl[c, C_MF] * p[P_LHV] * p[P_ETAC] * xb * w  # eq. (28), per second
+                dq += qin
+                q_in_total += qin
+            if p[P_HL] > 0.5:
+                tg = pc * v / (cyl[c, C_MTRAP] * p[P_RGAS])  # eq. (21)
+                up = mean_piston_speed(w, p[P_STROKE])  # eq. (35)
+                pmot = polytropic_pressure(cyl[c, C_PREF], cyl[c, C_VREF], v, gam)
+                vd = 0.5 * vcl * (ccom - 1.0) * 2.0
+                ug = woschni_gas_velocity(up, p[P_WC1], p[P_WC2], vd, cyl[c, C_TREF], cyl[c, C_PREF], cyl[c, C_VREF], pc, pmot)
+                hg = woschni_coefficient(p[P_BORE], pc * 1e-5, tg, ug)  # eq. (33)
+                ag = wall_area(piston_position(ph, r, lrod), p[P_BORE], vcl)
+                tw = t_cool + 273.15 + p[P_TWRISE]
+                dq -= ag * hg * (tg - tw)  # eq. (32), per second
+            dx[X_P0 + c] = pressure_rate(pc, v, dv, dq, gam)  # eq. (27)
+        else:
+            dx[X_P0 + c] = 0.0
+
+    # --- friction, eq. (17)-(18); the pumps' drag (tau_L >= 0) opposes motion like friction
+    k1, k2, k3 = friction_coefficients(t_cool, p)
+    tau_load = u[U_LOAD]
+    tau_fr = friction_torque(sum_pg, w, p[P_KFR0], k1, k2, k3, p[P_FEPS]) + tau_load * smooth_sign(w, p[P_FEPS])
+    tau_static = p[P_SFAC] * (k1 + tau_load) + p[P_KFR0] * sum_pg
+
+    # --- belt, eq. (6)
+    w2 = x[X_OMEGA_ALT]
+    r1 = p[P_R1]
+    r2 = p[P_R2]
+    if u[U_BELT] > 0.5:
+        tb1, tb2 = belt_torques(x[X_BELT], r1 * w - r2 * w2, r1, r2, p[P_KB], p[P_CB])
+        dx[X_BELT] = r1 * w - r2 * w2
+    else:
+        tb1 = 0.0
+        tb2 = 0.0
+        dx[X_BELT] = 0.0
+
+    # --- electrical network: battery, alternator, starter, eq. (37)-(40)
+    soc = x[X_SOC]
+    ocv = battery_ocv(soc, ocv_x, ocv_y)
+    rb = battery_resistance(soc, t_amb, p[P_RBAT], p[P_RSOC], p[P_RTC])
+    battery_mode = u[U_MODE] < 0.5
+    pinion = aux[A_PINION]
+    i_sol = p[P_ISOL] if u[U_SOLENOID] > 0.5 else 0.0
+    contact = battery_mode and pinion == PINION_ENGAGED and u[U_SOLENOID] > 0.5
+    i_s = x[X_I_S] if contact else 0.0
+    i_fixed = i_sol + u[U_I_LOAD] + i_s
+    n_alt = w2 * 30.0 / math.pi
+    i_amax = 0.0
+    if u[U_ALT_EN] > 0.5:
+        i_amax = alternator_max_current(n_alt, t_amb, p[P_ARATED], p[P_ACUT], p[P_ANC], p[P_ADER], p[P_ATREF])
+    ws = x[X_OMEGA_S]
+    tau_ess = x[X_TAU_ESS]
+    p_ess = 0.0
+    if not battery_mode:
+        pm = tau_ess * ws
+        ploss = p[P_ERW] * (tau_ess / p[P_EKT]) ** 2
+        if pm + ploss >= 0.0:
+            p_ess = (pm + ploss) / p[P_EETA]
+        else:
+            p_ess = (pm + ploss) * p[P_EETA]
+    v_bus = ocv - rb * i_fixed
+    i_ess = 0.0
+    i_alt = 0.0
+    for _ in range(4):  # algebraic loop alternator regulator <-> ESS power draw; converges in 2-3
+        i_ess = p_ess / max(v_bus, 1.0)
+        v0 = ocv - rb * (i_fixed + i_ess)
+        i_alt = alternator_current(v0, rb, i_amax, u[U_VREF], p[P_ABAND])
+        v_bus = v0 + rb * i_alt
+    i_bat = i_fixed + i_ess - i_alt  # eq. (39), discharge positive
+    dx[X_SOC] = soc_rate(i_bat, p[P_QBAT])  # eq. (40)
+    if soc <= p[P_SOCMIN] and dx[X_SOC] < 0.0:
+        dx[X_SOC] = 0.0
+
+    # starter motor torque and its own dynamics
+    if battery_mode:
+        js = p[P_JS]
+        tau_s = p[P_KT] * i_s  # eq. (38)
+        tau_s_fr = p[P_STFR] * smooth_sign(ws, p[P_FEPS])
+        if contact:
+            dx[X_I_S] = dc_motor_current_rate(v_bus - i_s * p[P_RC], i_s, ws, p[P_RS], p[P_LS], p[P_KS])  # eq. (37)
+        else:
+            dx[X_I_S] = 0.0
+        dx[X_TAU_ESS] = -x[X_TAU_ESS] / p[P_ETAU]
+        i_start = i_s
+    else:
+        js = p[P_JESS]
+        tau_s = tau_ess
+        tau_s_fr = p[P_EFR] * smooth_sign(ws, p[P_FEPS])
+        target = ess_torque_target(
+            u[U_TAU_CMD], ws, v_bus, p[P_ETMAX], p[P_EPMAX], p[P_EILIM], p[P_EKT], p[P_ERW], p[P_EETA], p[P_ENMAX]
+        )
+        dx[X_TAU_ESS] = (target - tau_ess) / p[P_ETAU]
+        dx[X_I_S] = -x[X_I_S] / p[P_LS] * p[P_RS]
+        i_start = i_ess
+    dx[X_E_START] = v_bus * i_start
+
+    # alternator torque and pulley, eq. (6) second row
+    eff = interp(n_alt, eff_x, eff_y)
+    tau_a = alternator_torque(i_alt, v_bus, w2, eff, p[P_ADRAG], smooth_sign(w2, p[P_FEPS]))
+
+    # --- crank dynamics, eq. (6) first row with (10), (14)-(15) and the gear (7)
+    rg = p[P_RG]
+    locked = aux[A_LOCKED] > 0.5 and pinion == PINION_ENGAGED
+    j_eff = p[P_J1] + j_rec
+    tau_gear = 0.0
+    if locked:
+        j_eff += rg * rg * js
+        tau_gear = rg * (tau_s - tau_s_fr)  # eq. (7)
+    tau_engine = tau_ind - rec_w2 - tau_fr  # eq. (10) without the theta-ddot inertia part (in j_eff)
+    tau_total = tau_engine + tb1 + tau_gear
+    if aux[A_STUCK] > 0.5:
+        wdot = 0.0
+        dx[X_THETA] = 0.0
+    else:
+        wdot = tau_total / j_eff
+        dx[X_THETA] = w
+    dx[X_OMEGA] = wdot
+    if locked:
+        dx[X_OMEGA_S] = rg * wdot
+        tau_cl = clutch_torque_locked(tau_s - tau_s_fr, js, rg, wdot)
+    else:
+        dx[X_OMEGA_S] = (tau_s - tau_s_fr) / js
+        tau_cl = 0.0
+    if u[U_BELT] > 0.5:
+        dx[X_OMEGA_ALT] = (-tau_a + tb2) / p[P_J2]
+    else:
+        dx[X_OMEGA_ALT] = -tau_a / p[P_J2]
+
+    # --- thermal (lumped coolant), slow
+    open_frac = min(max((t_cool - p[P_THOPEN]) / p[P_THBAND], 0.0), 1.0)
+    ua = p[P_THUA] + open_frac * p[P_THRAD]
+    dx[X_T_COOL] = (p[P_THFRAC] * q_in_total - ua * (t_cool - t_amb)) / p[P_THC]
+    dx[X_FUEL] = 0.0
+
+    out[O_TAU_IND] = tau_ind
+    out[O_TAU_FR] = tau_fr
+    out[O_TAU_DRIVE] = tau_ind + tb1 + tau_gear
+    out[O_TAU_STATIC] = tau_static
+    out[O_TAU_CLUTCH] = tau_cl
+    out[O_V_BAT] = v_bus
+    out[O_I_BAT] = i_bat
+    out[O_I_ALT] = i_alt
+    out[O_I_START] = i_start
+    out[O_TAU_S] = tau_s
+    out[O_TAU_ALT] = tau_a
+    out[O_OMEGA_DOT] = wdot
+    out[O_QIN] = q_in_total
+    out[O_TAU_INER] = rec_w2 + j_rec * wdot
+    out[O_TAU_BELT] = tb1
+    out[O_OCV] = ocv
+
+
+@njit(cache=True)
+def close_cylinder(c: int, ph: float, x: np.ndarray, u: np.ndarray, p: np.ndarray, cyl: np.ndarray, at_angle: float) -> None:
+    """Valves close at cycle position ``at_angle`` with the intake charge; compress it to ``ph``."""
+    lam = p[P_LROD] / p[P_RCR]
+    v_ref = cylinder_volume(at_angle, p[P_VCL], p[P_CCOM], lam)
+    t_ref = u[U_T_AMB] + 273.15 + p[P_TRISE]
+    p_ref = p[P_PAMB]
+    cyl[c, C_CLOSED] = 1.0
+    cyl[c, C_PREF] = p_ref
+    cyl[c, C_VREF] = v_ref
+    cyl[c, C_TREF] = t_ref
+    cyl[c, C_MTRAP] = p_ref * v_ref / (p[P_RGAS] * t_ref)  # eq. (21)
+    cyl[c, C_BURN] = 0.0
+    cyl[c, C_PMAX] = p_ref
+    v = cylinder_volume(ph, p[P_VCL], p[P_CCOM], lam)
+    x[X_P0 + c] = polytropic_pressure(p_ref, v_ref, v, p[P_GAMMA])  # eq. (12), rest of the sub-step
+
+
+@njit(cache=True)
+def open_cylinder(c: int, x: np.ndarray, p: np.ndarray, cyl: np.ndarray) -> None:
+    """Exhaust valve opens: cylinder at ambient pressure until the next IVC."""
+    cyl[c, C_CLOSED] = 0.0
+    cyl[c, C_BURN] = 0.0
+    cyl[c, C_PMAX_LAST] = cyl[c, C_PMAX]
+    x[X_P0 + c] = p[P_PAMB]
+
+
+@njit(cache=True)
+def _crossed(th_old: float, th_new: float, ref: float) -> int:
+    """+1 if the angle ref (mod 4 pi) was passed forwards, -1 backwards, 0 if not."""
+    k_old = math.floor((th_old - ref) / FOUR_PI)
+    k_new = math.floor((th_new - ref) / FOUR_PI)
+    if k_new > k_old:
+        return 1
+    if k_new < k_old:
+        return -1
+    return 0
+
+
+@njit(cache=True)
+def init_cylinders(x: np.ndarray, u: np.ndarray, p: np.ndarray, offs: np.ndarray, cyl: np.ndarray, running: bool) -> None:
+    """Set valve modes from the angle; closed cylinders hold the charge they trapped.
+
+    At rest the trapped charge has leaked to ambient pressure at the present
+    volume; when running it was trapped at IVC and compressed/expanded since.
+    """
+    lam = p[P_LROD] / p[P_RCR]
+    for c in range(offs.shape[0]):
+        ph = cycle_position(x[X_THETA], offs[c])
+        cyl[c, C_PMAX_LAST] = p[P_PAMB]
+        if p[P_IVC] <= ph <= p[P_EVO]:
+            if running:
+                close_cylinder(c, ph, x, u, p, cyl, p[P_IVC])
+            else:
+                close_cylinder(c, ph, x, u, p, cyl, ph)
+        else:
+            cyl[c, C_CLOSED] = 0.0
+            cyl[c, C_BURN] = 0.0
+            x[X_P0 + c] = p[P_PAMB]
+            cyl[c, C_PMAX] = p[P_PAMB]
+    _ = lam
+
+
+@njit(cache=True)
+def handle_events(
+    x_old: np.ndarray,
+    x: np.ndarray,
+    u: np.ndarray,
+    p: np.ndarray,
+    offs: np.ndarray,
+    aux: np.ndarray,
+    cyl: np.ndarray,
+    out: np.ndarray,
+    h: float,
+) -> None:
+    """Discrete mode changes between two sub-steps (state ``x_old`` -> ``x``, step ``h``)."""
+    th0 = x_old[X_THETA]
+    th1 = x[X_THETA]
+    ivc = p[P_IVC]
+    evo = p[P_EVO]
+    soi = p[P_SOI]
+    for c in range(offs.shape[0]):
+        off = offs[c]
+        ph = cycle_position(th1, off)
+        if cyl[c, C_CLOSED] > 0.5 and x[X_P0 + c] > cyl[c, C_PMAX]:
+            cyl[c, C_PMAX] = x[X_P0 + c]
+        s_evo = _crossed(th0, th1, off + evo)
+        s_ivc = _crossed(th0, th1, off + ivc)
+        if s_evo == 1 or s_ivc == -1:
+            open_cylinder(c, x, p, cyl)
+        if s_ivc == 1:
+            close_cylinder(c, ph, x, u, p, cyl, ivc)
+        elif s_evo == -1:  # rocked back through EVO: trapped at ambient there
+            close_cylinder(c, ph, x, u, p, cyl, evo)
+        # start of injection: latch fuel, ignition delay (31) and premixed fraction (30)
+        if _crossed(th0, th1, off + soi) == 1 and cyl[c, C_CLOSED] > 0.5 and u[U_INJ] > 0.5 and u[U_FUEL] > 0.0:
+            mf = min(u[U_FUEL], p[P_MFMAX])
+            lam = p[P_LROD] / p[P_RCR]
+            v = cylinder_volume(ph, p[P_VCL], p[P_CCOM], lam)
+            pc = x[X_P0 + c]
+            tg = pc * v / (cyl[c, C_MTRAP] * p[P_RGAS])
+            phi = mf * p[P_AFR] / cyl[c, C_MTRAP]
+            tau_ms = ignition_delay_ms(phi, pc * 1e-5, tg)
+            w = max(x[X_OMEGA], 1e-3)
+            th0p = soi + tau_ms * 1e-3 * w
+            cyl[c, C_BURN] = 1.0
+            cyl[c, C_MF] = mf
+            cyl[c, C_PHI] = phi
+            cyl[c, C_TIGN] = tau_ms
+            cyl[c, C_TH0P] = th0p
+            cyl[c, C_TH0D] = th0p + p[P_WOFF]
+            cyl[c, C_KP] = watson_premixed_fraction(phi, tau_ms, p[P_WATA], p[P_WATB], p[P_WATC])
+            x[X_FUEL] += mf
+
+    # --- gear: pinion meshing and over-running clutch, eq. (8)-(9)
+    rg = p[P_RG]
+    battery_mode = u[U_MODE] < 0.5
+    js = p[P_JS] if battery_mode else p[P_JESS]
+    if u[U_SOLENOID] > 0.5:
+        if aux[A_PINION] == PINION_OUT:
+            aux[A_PINION] = PINION_MESHING
+            aux[A_MESH_TIMER] = 0.0
+        elif aux[A_PINION] == PINION_MESHING:
+            aux[A_MESH_TIMER] += h
+            if aux[A_MESH_TIMER] >= p[P_MESHDELAY]:
+                aux[A_PINION] = PINION_ENGAGED
+                aux[A_LOCKED] = 0.0
+    else:
+        aux[A_PINION] = PINION_OUT
+        aux[A_LOCKED] = 0.0
+    if aux[A_PINION] != PINION_ENGAGED or not battery_mode or u[U_SOLENOID] < 0.5:
+        if battery_mode:
+            x[X_I_S] = 0.0  # main contact open
+    if aux[A_PINION] == PINION_ENGAGED:
+        ws = x[X_OMEGA_S]
+        if aux[A_LOCKED] > 0.5:
+            if clutch_frees(out[O_TAU_CLUTCH], ws, p[P_SSAT]):
+                aux[A_LOCKED] = 0.0
+        elif clutch_locks(ws, x[X_OMEGA], rg, p[P_LOCKTOL], p[P_SSAT]):
+            j_e = p[P_J1] + _recip_inertia(x[X_THETA], p, offs)
+            w_new = locking_speed(x[X_OMEGA], j_e, ws, js, rg)
+            if aux[A_STUCK] > 0.5 and ws <= 0.0:
+                w_new = 0.0
+            x[X_OMEGA] = w_new
+            x[X_OMEGA_S] = rg * w_new
+            aux[A_LOCKED] = 1.0
+
+    # --- engine stick / breakaway at rest
+    if aux[A_STUCK] < 0.5:
+        crossed_zero = (x_old[X_OMEGA] > 0.0 and x[X_OMEGA] <= 0.0) or (x_old[X_OMEGA] < 0.0 and x[X_OMEGA] >= 0.0)
+        if crossed_zero and abs(out[O_TAU_DRIVE]) <= out[O_TAU_STATIC]:
+            aux[A_STUCK] = 1.0
+            x[X_OMEGA] = 0.0
+            if aux[A_LOCKED] > 0.5:
+                x[X_OMEGA_S] = 0.0
+
+    # --- thermal limits and SoC clip
+    if x[X_SOC] > 1.0:
+        x[X_SOC] = 1.0
+
+    # --- 60-2 tooth wheel: edges at TOOTH0 + k * pitch, teeth k >= n - missing absent
+    pitch = TWO_PI / p[P_TOOTHN]
+    n0 = math.floor((th0 - p[P_TOOTH0]) / pitch)
+    n1 = math.floor((th1 - p[P_TOOTH0]) / pitch)
+    if n1 != n0:
+        n_edge = n1 if n1 > n0 else n0  # edge crossed (forwards: n1, backwards: n0)
+        k = n_edge % int(p[P_TOOTHN])
+        if k < int(p[P_TOOTHN]) - int(p[P_TOOTHMISS]):
+            th_edge = p[P_TOOTH0] + n_edge * pitch
+            frac = (th_edge - th0) / (th1 - th0) if th1 != th0 else 1.0
+            t_edge = aux[A_T] - h + frac * h
+            if aux[A_EDGES] > 0 and n_edge - aux[A_EDGE_N] == 1 + p[P_TOOTHMISS] and k == 0:
+                aux[A_SYNC] = 1.0
+            aux[A_PREV_T] = aux[A_EDGE_T]
+            aux[A_PREV_N] = aux[A_EDGE_N]
+            aux[A_EDGE_T] = t_edge
+            aux[A_EDGE_N] = n_edge
+            aux[A_EDGES] += 1
+
+
+@njit(cache=True)
+def _recip_inertia(theta: float, p: np.ndarray, offs: np.ndarray) -> float:
+    j = 0.0
+    for c in range(offs.shape[0]):
+        ph = cycle_position(theta, offs[c])
+        d = p[P_RCR] * crank_lever(ph, p[P_LROD] / p[P_RCR])
+        j += p[P_MREC] * d * d
+    return j
+
+
+@njit(cache=True)
+def _check_breakaway(x: np.ndarray, aux: np.ndarray, out: np.ndarray) -> bool:
+    if aux[A_STUCK] > 0.5 and abs(out[O_TAU_DRIVE]) > out[O_TAU_STATIC]:
+        aux[A_STUCK] = 0.0
+        return True
+    return False
+
+
+@njit(cache=True)
+def advance(
+    x: np.ndarray,
+    u: np.ndarray,
+    p: np.ndarray,
+    offs: np.ndarray,
+    ocv_x: np.ndarray,
+    ocv_y: np.ndarray,
+    eff_x: np.ndarray,
+    eff_y: np.ndarray,
+    aux: np.ndarray,
+    cyl: np.ndarray,
+    out: np.ndarray,
+    dt: float,
+) -> None:
+    """Advance the crank-angle model by ``dt`` with equal RK4 sub-steps (in place)."""
+    n = x.shape[0]
+    k1 = np.empty(n)
+    k2 = np.empty(n)
+    k3 = np.empty(n)
+    k4 = np.empty(n)
+    xt = np.empty(n)
+    x_old = np.empty(n)
+    # sub-step count: angle limit at the fastest plausible speed of this period, and the time limit
+    rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+    w_est = abs(x[X_OMEGA]) + abs(k1[X_OMEGA]) * dt
+    nsub = int(math.ceil(max(w_est * dt / p[P_HDEG], dt / p[P_HMAX]) - 1e-9))
+    if nsub < 1:
+        nsub = 1
+    h = dt / nsub
+    for _ in range(nsub):
+        rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+        if _check_breakaway(x, aux, out):
+            rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+        for i in range(n):
+            x_old[i] = x[i]
+            xt[i] = x[i] + 0.5 * h * k1[i]
+        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out)
+        for i in range(n):
+            xt[i] = x[i] + 0.5 * h * k2[i]
+        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k3, out)
+        for i in range(n):
+            xt[i] = x[i] + h * k3[i]
+        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k4, out)
+        for i in range(n):
+            x[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        aux[A_T] += h
+        # outputs at the new state, then the mode changes they trigger
+        rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+        handle_events(x_old, x, u, p, offs, aux, cyl, out, h)
+    rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+    aux[A_NSUB] = nsub

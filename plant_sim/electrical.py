@@ -1,0 +1,82 @@
+"""Alternator and battery from maps, eq. (39)-(40)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "interp",
+    "battery_ocv",
+    "battery_resistance",
+    "soc_rate",
+    "alternator_max_current",
+    "alternator_current",
+    "alternator_torque",
+]
+
+
+@njit(cache=True)
+def interp(x: float, xs: np.ndarray, ys: np.ndarray) -> float:
+    """Piecewise-linear map, held constant outside its axis."""
+    n = xs.shape[0]
+    if x <= xs[0]:
+        return ys[0]
+    if x >= xs[n - 1]:
+        return ys[n - 1]
+    i = 1
+    while xs[i] < x:
+        i += 1
+    f = (x - xs[i - 1]) / (xs[i] - xs[i - 1])
+    return ys[i - 1] + f * (ys[i] - ys[i - 1])
+
+
+@njit(cache=True)
+def battery_ocv(soc: float, soc_axis: np.ndarray, ocv_axis: np.ndarray) -> float:
+    """Open-circuit voltage OCV(SoC) from the map, eq. (40) [V]."""
+    return interp(soc, soc_axis, ocv_axis)
+
+
+@njit(cache=True)
+def battery_resistance(soc: float, temp_C: float, r0: float, soc_factor: float, temp_coeff: float) -> float:
+    """Internal resistance Rint(SoC, T), eq. (40) [ohm]; rises towards empty and below 25 degC."""
+    return r0 * (1.0 + soc_factor * (1.0 - soc)) * (1.0 + temp_coeff * max(25.0 - temp_C, 0.0))
+
+
+@njit(cache=True)
+def soc_rate(i_bat: float, capacity_As: float) -> float:
+    """dSoC/dt = -IBAT / QBAT0, eq. (40) (discharge positive)."""
+    return -i_bat / capacity_As
+
+
+@njit(cache=True)
+def alternator_max_current(n_rpm: float, temp_C: float, rated: float, n0: float, nc: float, derate: float, t_ref: float) -> float:
+    """Full-field alternator current map [A]: rated*(1 - exp(-(n-n0)/nc)), derated with ambient temperature."""
+    if n_rpm <= n0:
+        return 0.0
+    return rated * (1.0 - math.exp(-(n_rpm - n0) / nc)) * max(1.0 - derate * max(temp_C - t_ref, 0.0), 0.0)
+
+
+@njit(cache=True)
+def alternator_current(v0: float, r_bat: float, i_max: float, v_ref: float, band: float) -> float:
+    """Regulated alternator current feeding a battery, eq. (39) map closed with the battery.
+
+    The regulator scales the current linearly from ``i_max`` at ``VA <= Vref - band``
+    to 0 at ``VA = Vref``; with ``VA = v0 + r_bat*IA`` (``v0`` the bus voltage
+    without alternator) the loop has the closed-form solution returned here.
+    """
+    if i_max <= 0.0:
+        return 0.0
+    u = (v_ref - v0) / (band + i_max * r_bat)
+    return i_max * min(max(u, 0.0), 1.0)
+
+
+@njit(cache=True)
+def alternator_torque(i_a: float, v_a: float, omega_a: float, eff: float, drag: float, sg: float) -> float:
+    """Alternator shaft torque from electrical power and efficiency map plus drag [N m]."""
+    tau = drag * sg
+    if i_a > 0.0 and omega_a > 1.0:
+        tau += i_a * v_a / (eff * omega_a)
+    return tau

@@ -1,0 +1,406 @@
+"""The plant as the bus will see it: I/O-free, one control period per :meth:`Plant.step`.
+
+The crank-angle model (:mod:`plant_sim.core`) runs every start, stop and
+transient; the mean-value model (:mod:`plant_sim.meanvalue`) can take over for
+long steady running with combustion (``set_resolution`` or automatic with
+hysteresis, see :class:`Plant`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from plant_sim import core
+from plant_sim import meanvalue
+from plant_sim.drivetrain import PINION_ENGAGED
+from plant_sim.params import PlantParams
+
+log = logging.getLogger(__name__)
+
+__all__ = ["InitialConditions", "ActuatorCommand", "PlantInputs", "SensorReadings", "TrueState", "Plant", "SAFE_COMMAND"]
+
+RPM = 30.0 / math.pi  # rad/s -> rpm
+
+
+@dataclass(frozen=True)
+class InitialConditions:
+    """Where a run starts.
+
+    Attributes
+    ----------
+    engine_speed_rpm
+        0 = at rest (cylinders leaked to ambient), > 0 = running at that speed
+        (cylinders trapped at IVC, belt and alternator at the belt ratio).
+    crank_angle_deg
+        Cylinder-1 crank angle, 0 = its firing TDC; None = ``engine.cyl1_initial_angle_deg``.
+    coolant_temp_C, ambient_temp_C
+        Engine (coolant) and ambient temperature.
+    soc
+        Battery state of charge, 0..1.
+    """
+
+    engine_speed_rpm: float = 0.0
+    crank_angle_deg: float | None = None
+    coolant_temp_C: float = 25.0
+    ambient_temp_C: float = 25.0
+    soc: float = 0.9
+
+
+@dataclass(frozen=True)
+class ActuatorCommand:
+    """One control frame to the actuators (held until the next one)."""
+
+    solenoid: bool
+    starter_mode: str  # "battery" | "torque"
+    starter_torque_cmd_Nm: float
+    injection_enable: bool
+    fuel_mass_mg_per_stroke: float
+
+    def __post_init__(self) -> None:
+        if self.starter_mode not in ("battery", "torque"):
+            raise ValueError(f"starter_mode must be 'battery' or 'torque', not {self.starter_mode!r}")
+
+
+SAFE_COMMAND = ActuatorCommand(
+    solenoid=False, starter_mode="battery", starter_torque_cmd_Nm=0.0, injection_enable=False, fuel_mass_mg_per_stroke=0.0
+)
+
+
+@dataclass(frozen=True)
+class PlantInputs:
+    """Exogenous inputs: machine load, alternator regulator, ambient.
+
+    Attributes
+    ----------
+    load_torque_Nm
+        Hydraulic pumps' drag on the crank (tau_L of eq. (41)), >= 0, opposes rotation.
+    alternator_enable
+        Alternator field on (False: no current, no electrical torque; the rotor
+        still turns on the belt).
+    alternator_vref_V
+        Regulator target voltage Vref.
+    ambient_temp_C
+        Ambient (and battery) temperature.
+    electrical_load_A
+        Machine electrical loads on the battery bus.
+    belt_connected
+        False removes the belt (alternator mechanically disconnected, Table 3 test case 1).
+    """
+
+    load_torque_Nm: float = 0.0
+    alternator_enable: bool = True
+    alternator_vref_V: float = 14.2
+    ambient_temp_C: float = 25.0
+    electrical_load_A: float = 0.0
+    belt_connected: bool = True
+
+
+@dataclass(frozen=True)
+class SensorReadings:
+    """What the bus carries, with the configured seeded noise."""
+
+    t_s: float
+    crank_angle_deg: float  # last tooth edge, 0-720 deg with cam phase; NaN before sync
+    engine_speed_rpm: float  # from the tooth period
+    starter_current_A: float
+    starter_speed_rpm: float
+    solenoid_feedback: bool
+    pinion_engaged: bool
+    battery_voltage_V: float
+    battery_current_A: float
+    alternator_current_A: float
+    coolant_temp_C: float
+    fuel_used_g: float
+    watchdog_tripped: bool
+
+
+@dataclass(frozen=True)
+class TrueState:
+    """True (noise-free) plant state for logs, plots and tests."""
+
+    t_s: float
+    resolution: str
+    engine_speed_rpm: float
+    crank_angle_deg: float  # cylinder 1, unwrapped
+    cylinder_pressure_Pa: tuple[float, ...]  # by cylinder number
+    peak_pressure_last_cycle_Pa: tuple[float, ...]
+    soc: float
+    battery_voltage_V: float
+    battery_current_A: float
+    starter_speed_rpm: float
+    starter_current_A: float
+    starter_torque_Nm: float
+    pinion_engaged: bool
+    clutch_locked: bool
+    engine_stuck: bool
+    alternator_speed_rpm: float
+    alternator_current_A: float
+    alternator_torque_Nm: float
+    belt_stretch_m: float
+    indicated_torque_Nm: float
+    friction_torque_Nm: float
+    coolant_temp_C: float
+    fuel_used_g: float
+    starter_energy_J: float
+    substeps_last_period: int
+
+
+class Plant:
+    """The excavator powertrain plant, advanced one control period at a time.
+
+    Parameters
+    ----------
+    params
+        Plant parameters (:func:`plant_sim.params.load_plant_params`).
+    seed
+        Seed of the sensor-noise generator.
+    initial
+        Initial conditions (default: at rest, 25 degC, SoC 0.9).
+    resolution
+        ``"crank"`` (always crank-angle resolved), ``"mean"`` (mean-value whenever
+        allowed) or ``"auto"`` (mean-value above ``mean_value.enter_speed_rpm``
+        with fuel and the pinion out; back to crank below ``exit_speed_rpm``, on
+        fuel cut or on solenoid).
+    """
+
+    def __init__(
+        self, params: PlantParams, seed: int = 0, initial: InitialConditions | None = None, resolution: str = "crank"
+    ) -> None:
+        if resolution not in ("crank", "mean", "auto"):
+            raise ValueError("resolution must be 'crank', 'mean' or 'auto'")
+        self.params = params
+        self._arr = core.CoreArrays(params)
+        self._mv = meanvalue.mean_value_arrays(params) if resolution != "crank" else np.zeros(meanvalue.N_MV)
+        self._rng = np.random.default_rng(seed)
+        ic = initial or InitialConditions()
+        ncyl = params.engine.cylinders
+        self._x = np.zeros(core.N_FIXED + ncyl)
+        self._aux = np.zeros(core.N_AUX)
+        self._cyl = np.zeros((ncyl, core.N_CYL_COLS))
+        self._out = np.zeros(core.N_OUT)
+        self._u = np.zeros(core.N_U)
+        theta_deg = params.engine.cyl1_initial_angle_deg if ic.crank_angle_deg is None else ic.crank_angle_deg
+        w = ic.engine_speed_rpm / RPM
+        x = self._x
+        x[core.X_THETA] = math.radians(theta_deg)
+        x[core.X_OMEGA] = w
+        x[core.X_OMEGA_ALT] = w * params.belt.ratio
+        x[core.X_SOC] = ic.soc
+        x[core.X_T_COOL] = ic.coolant_temp_C
+        self._aux[core.A_STUCK] = 1.0 if w == 0.0 else 0.0
+        self._aux[core.A_EDGE_N] = -1e9
+        self._mode = resolution
+        self._inputs = PlantInputs(ambient_temp_C=ic.ambient_temp_C)
+        self._fill_inputs(SAFE_COMMAND, self._inputs)
+        core.init_cylinders(x, self._u, self._arr.p, self._arr.offsets, self._cyl, w > 0.0)
+        self._noise_sigma = np.array(
+            [
+                params.sensors.engine_speed_noise_rpm,
+                params.sensors.starter_current_noise_A,
+                params.sensors.starter_speed_noise_rpm,
+                params.sensors.battery_voltage_noise_V,
+                params.sensors.battery_current_noise_A,
+                params.sensors.alternator_current_noise_A,
+                params.sensors.coolant_temp_noise_C,
+            ]
+        )
+        self._last_cmd: ActuatorCommand = SAFE_COMMAND
+        self._active: ActuatorCommand = SAFE_COMMAND
+        self._misses = 0
+        self._tripped = False
+        self._resolution = "crank"
+        # outputs of the initial state
+        self._refresh_outputs()
+
+    # ------------------------------------------------------------------ helpers
+    def _arrays(self) -> tuple[np.ndarray, ...]:
+        a = self._arr
+        return (a.p, a.offsets, a.ocv_soc, a.ocv_V, a.eff_n, a.eff)
+
+    def _refresh_outputs(self) -> None:
+        dx = np.zeros_like(self._x)
+        core.rhs(self._x, self._u, *self._arrays(), self._aux, self._cyl, dx, self._out)
+
+    def _fill_inputs(self, cmd: ActuatorCommand, inp: PlantInputs) -> None:
+        u = self._u
+        u[core.U_SOLENOID] = 1.0 if cmd.solenoid else 0.0
+        u[core.U_MODE] = 0.0 if cmd.starter_mode == "battery" else 1.0
+        u[core.U_TAU_CMD] = cmd.starter_torque_cmd_Nm
+        u[core.U_INJ] = 1.0 if cmd.injection_enable else 0.0
+        u[core.U_FUEL] = max(cmd.fuel_mass_mg_per_stroke, 0.0) * 1e-6
+        u[core.U_LOAD] = max(inp.load_torque_Nm, 0.0)
+        u[core.U_ALT_EN] = 1.0 if inp.alternator_enable else 0.0
+        u[core.U_VREF] = inp.alternator_vref_V
+        u[core.U_T_AMB] = inp.ambient_temp_C
+        u[core.U_I_LOAD] = inp.electrical_load_A
+        u[core.U_BELT] = 1.0 if inp.belt_connected else 0.0
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def t_s(self) -> float:
+        """Simulated time [s]."""
+        return float(self._aux[core.A_T])
+
+    @property
+    def resolution(self) -> str:
+        """``"crank"`` or ``"mean"``: the model that ran the last period."""
+        return self._resolution
+
+    def set_resolution(self, mode: str) -> None:
+        """Choose ``"crank"``, ``"mean"`` or ``"auto"`` for the following periods."""
+        if mode not in ("crank", "mean", "auto"):
+            raise ValueError("resolution must be 'crank', 'mean' or 'auto'")
+        if mode != "crank" and not self._mv.any():
+            self._mv = meanvalue.mean_value_arrays(self.params)
+        self._mode = mode
+
+    def active_command(self) -> ActuatorCommand:
+        """The command the actuators are executing (after the watchdog)."""
+        return self._active
+
+    def step(self, cmd: ActuatorCommand | None, inputs: PlantInputs, dt_s: float) -> SensorReadings:
+        """Advance one control period.
+
+        Parameters
+        ----------
+        cmd
+            The command frame received this period, or None when none arrived:
+            the actuators hold the last command, and after
+            ``actuators.watchdog_periods`` consecutive misses go safe
+            (solenoid off, starter torque 0, no fuel) until a frame arrives.
+        inputs
+            Load, alternator regulator and ambient inputs.
+        dt_s
+            Length of the period [s] (any positive value).
+
+        Returns
+        -------
+        SensorReadings
+            The sensors at the end of the period.
+        """
+        if not dt_s > 0.0:
+            raise ValueError("dt_s must be positive")
+        if cmd is None:
+            self._misses += 1
+            if self._misses >= self.params.actuators.watchdog_periods:
+                if not self._tripped:
+                    log.warning("actuator watchdog: %d periods without a command, going safe", self._misses)
+                self._tripped = True
+                self._active = SAFE_COMMAND
+            else:
+                self._active = self._last_cmd
+        else:
+            self._misses = 0
+            self._tripped = False
+            self._last_cmd = cmd
+            self._active = cmd
+        self._fill_inputs(self._active, inputs)
+        self._inputs = inputs
+        use_mean = self._choose_mean()
+        if use_mean:
+            if self._resolution != "mean":
+                meanvalue.enter(self._x, self._u, self._arr.p, self._arr.offsets, self._aux, self._cyl)
+            meanvalue.advance_mean(self._x, self._u, *self._arrays(), self._mv, self._aux, self._out, dt_s)
+            self._resolution = "mean"
+        else:
+            if self._resolution == "mean":
+                meanvalue.leave(
+                    self._x, self._u, self._arr.p, self._arr.offsets, self._aux, self._cyl, float(self._out[core.O_TAU_ALT])
+                )
+            core.advance(self._x, self._u, *self._arrays(), self._aux, self._cyl, self._out, dt_s)
+            self._resolution = "crank"
+        return self._sensors()
+
+    def _choose_mean(self) -> bool:
+        if self._mode == "crank":
+            return False
+        mv = self.params.mean_value
+        u = self._u
+        n = self._x[core.X_OMEGA] * RPM
+        fuel_ok = u[core.U_INJ] > 0.5 and u[core.U_FUEL] * 1e6 >= mv.min_fuel_mg_per_stroke
+        free = u[core.U_SOLENOID] < 0.5 and self._aux[core.A_PINION] != PINION_ENGAGED
+        if not (fuel_ok and free):
+            return False
+        if self._mode == "mean":
+            return n > mv.exit_speed_rpm
+        if self._resolution == "mean":
+            return n > mv.exit_speed_rpm
+        return n > mv.enter_speed_rpm
+
+    def _sensors(self) -> SensorReadings:
+        x, aux, out, sen = self._x, self._aux, self._out, self.params.sensors
+        t = float(aux[core.A_T])
+        z = self._rng.standard_normal(7) * self._noise_sigma
+        pitch_deg = 360.0 / sen.tooth_count
+        if self._resolution == "mean":
+            # no tooth timing in the mean-value model: the ECU-style reading is the true mean speed
+            angle = math.degrees(x[core.X_THETA]) % 720.0 if aux[core.A_SYNC] > 0.5 else math.nan
+            speed = max(abs(x[core.X_OMEGA]) * RPM + z[0], 0.0)
+        else:
+            if aux[core.A_SYNC] > 0.5:
+                angle = (sen.first_tooth_deg + aux[core.A_EDGE_N] * pitch_deg) % 720.0
+            else:
+                angle = math.nan
+            speed = 0.0
+            if aux[core.A_EDGES] >= 2:
+                since = t - aux[core.A_EDGE_T]
+                if since <= sen.speed_timeout_s:
+                    dn = max(abs(aux[core.A_EDGE_N] - aux[core.A_PREV_N]), 1.0)
+                    # pitches to the next real edge (3 across the 60-2 gap): time since the last
+                    # edge bounds the speed from above, so the reading decays when the engine stops
+                    k = int(aux[core.A_EDGE_N]) % sen.tooth_count
+                    dn_next = 1.0 + sen.missing_teeth if k == sen.tooth_count - sen.missing_teeth - 1 else 1.0
+                    per_pitch = max((aux[core.A_EDGE_T] - aux[core.A_PREV_T]) / dn, since / dn_next, 1e-9)
+                    speed = max(pitch_deg / 6.0 / per_pitch + z[0], 0.0)  # deg/s / 6 = rpm
+        ws = x[core.X_OMEGA_S]
+        return SensorReadings(
+            t_s=t,
+            crank_angle_deg=angle,
+            engine_speed_rpm=speed,
+            starter_current_A=float(out[core.O_I_START] + z[1]),
+            starter_speed_rpm=float(ws * RPM + z[2]),
+            solenoid_feedback=self._active.solenoid,
+            pinion_engaged=bool(aux[core.A_PINION] == PINION_ENGAGED),
+            battery_voltage_V=float(out[core.O_V_BAT] + z[3]),
+            battery_current_A=float(out[core.O_I_BAT] + z[4]),
+            alternator_current_A=float(out[core.O_I_ALT] + z[5]),
+            coolant_temp_C=float(x[core.X_T_COOL] + z[6]),
+            fuel_used_g=float(x[core.X_FUEL] * 1e3),
+            watchdog_tripped=self._tripped,
+        )
+
+    def true_state(self) -> TrueState:
+        """The true plant state (no noise, no quantisation)."""
+        x, aux, out, cyl = self._x, self._aux, self._out, self._cyl
+        n = self.params.engine.cylinders
+        return TrueState(
+            t_s=float(aux[core.A_T]),
+            resolution=self._resolution,
+            engine_speed_rpm=float(x[core.X_OMEGA] * RPM),
+            crank_angle_deg=float(math.degrees(x[core.X_THETA])),
+            cylinder_pressure_Pa=tuple(float(v) for v in x[core.X_P0 : core.X_P0 + n]),
+            peak_pressure_last_cycle_Pa=tuple(float(v) for v in cyl[:, core.C_PMAX_LAST]),
+            soc=float(x[core.X_SOC]),
+            battery_voltage_V=float(out[core.O_V_BAT]),
+            battery_current_A=float(out[core.O_I_BAT]),
+            starter_speed_rpm=float(x[core.X_OMEGA_S] * RPM),
+            starter_current_A=float(out[core.O_I_START]),
+            starter_torque_Nm=float(out[core.O_TAU_S]),
+            pinion_engaged=bool(aux[core.A_PINION] == PINION_ENGAGED),
+            clutch_locked=bool(aux[core.A_LOCKED] > 0.5),
+            engine_stuck=bool(aux[core.A_STUCK] > 0.5),
+            alternator_speed_rpm=float(x[core.X_OMEGA_ALT] * RPM),
+            alternator_current_A=float(out[core.O_I_ALT]),
+            alternator_torque_Nm=float(out[core.O_TAU_ALT]),
+            belt_stretch_m=float(x[core.X_BELT]),
+            indicated_torque_Nm=float(out[core.O_TAU_IND]),
+            friction_torque_Nm=float(out[core.O_TAU_FR]),
+            coolant_temp_C=float(x[core.X_T_COOL]),
+            fuel_used_g=float(x[core.X_FUEL] * 1e3),
+            starter_energy_J=float(x[core.X_E_START]),
+            substeps_last_period=int(aux[core.A_NSUB]),
+        )
