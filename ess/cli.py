@@ -26,7 +26,8 @@ from ess.errors import UserError
 COMMAND_MODULES: tuple[str, ...] = (
     "ess.cli_core",  # ess config check, ess dbc
     "plant_sim.cli",  # ess plant run / ess plant (bus process)
-    "supervisor.cli",  # ess start, ess run, ess supervisor
+    "tools.loop_cli",  # ess start, ess run (in-process closed loop)
+    "supervisor.cli",  # ess supervisor (bus process)
     "tools.trace",  # ess trace record|decode|check|plot|busload|replay
     "tools.identify",  # ess experiment, ess identify
     "tools.soak",  # ess soak

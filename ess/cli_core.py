@@ -14,6 +14,7 @@ KNOWN_CONFIGS: tuple[tuple[str, str, str, str | None], ...] = (
     ("plant", "plant_sim.params", "PlantParams", None),
     ("controllers", "supervisor.params", "ControllerParams", None),
     ("ess", "supervisor.ess_params", "EssParams", None),
+    ("node", "supervisor.node", "NodeParams", None),
 )
 
 
@@ -41,6 +42,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     csub = p.add_subparsers(dest="config_command", metavar="ACTION")
     csub.required = True
     c = csub.add_parser("check", help="load and range-check the configuration files")
-    c.add_argument("--only", nargs="*", help="check only these config stems (bus, plant, controllers, ess)")
+    c.add_argument("--only", nargs="*", help="check only these config stems (bus, plant, controllers, ess, node)")
     c.add_argument("--override", nargs="*", help="with a single --only: files merged over it (e.g. a true-machine file)")
     c.set_defaults(func=_check)

@@ -1,0 +1,306 @@
+"""The plant's CAN adapter: sensor readings -> frames, command frames -> actuator commands.
+
+Pure of I/O: :class:`PlantNode` never touches a bus.  It takes received frames
+through :meth:`PlantNode.on_frame` and returns the frames to send from
+:meth:`PlantNode.step`; the bus loop (in-process harness, lockstep or real-time
+process) moves them.  Time is the plant's simulated time, which is also the
+timestamp of every frame it builds.
+
+Per control step ``k`` the plant
+
+1. takes the last accepted ``SUP_ENGINE_CMD`` that arrived since step ``k-1``
+   (or None: the actuator watchdog in :class:`plant_sim.plant.Plant` counts the
+   misses and goes safe after ``actuators.watchdog_periods``);
+2. advances the powertrain by one control period;
+3. returns the frames due at the new time (each at its DBC cycle time),
+   ``PLANT_CRANK`` last - it carries the step counter and is the supervisor's
+   tick.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import can
+
+from ess.messages import Decoded, MessageCodec, Receiver, Rejected, Transmitter
+from plant_sim.plant import ActuatorCommand, Plant, PlantInputs, SensorReadings
+
+log = logging.getLogger(__name__)
+
+DIESEL_DENSITY_KG_PER_L = 0.835  # EN 590 diesel at 15 degC (0.820-0.845 kg/L)
+
+
+@dataclass(frozen=True)
+class OperatorFrame:
+    """What the operator and the machine controller put on the bus at one instant."""
+
+    key: int  # 0 off, 1 run, 2 start
+    joystick_left_x: float
+    joystick_left_y: float
+    joystick_right_x: float
+    joystick_right_y: float
+    travel_left: float
+    travel_right: float
+    lock_lever_engaged: bool
+    seat_occupied: bool
+    hydraulic_demand_frac: float
+    load_torque_Nm: float
+    ambient_temp_C: float
+
+
+class OperatorSource(Protocol):
+    """Plays the operator and the machine: what they do at time ``t_s``."""
+
+    def __call__(self, t_s: float, engine_speed_rpm: float) -> OperatorFrame: ...
+
+
+def idle_operator(ambient_temp_C: float = 25.0, key: int = 1) -> OperatorSource:
+    """An operator who sits with the key on, hands off, lock lever engaged, no demand."""
+
+    def at(t_s: float, engine_speed_rpm: float) -> OperatorFrame:  # noqa: ARG001
+        return OperatorFrame(key, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, True, 0.0, 0.0, ambient_temp_C)
+
+    return at
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    if not math.isfinite(x):
+        return lo
+    return lo if x < lo else hi if x > hi else x
+
+
+def command_from_signals(sig: dict[str, float | int | None]) -> ActuatorCommand:
+    """``SUP_ENGINE_CMD`` signals -> the plant's actuator command."""
+    return ActuatorCommand(
+        solenoid=bool(sig["SolenoidCmd"]),
+        starter_mode="torque" if sig["StarterMode"] == 1 else "battery",
+        starter_torque_cmd_Nm=float(sig["StarterTorqueCmd"] or 0.0),
+        injection_enable=bool(sig["InjectionEnable"]),
+        fuel_mass_mg_per_stroke=float(sig["FuelMassCmd"] or 0.0),
+    )
+
+
+class PlantNode:
+    """The plant simulator as a CAN node (frames in, frames out, no I/O).
+
+    Parameters
+    ----------
+    plant
+        The powertrain.
+    codec
+        The project's DBC codec.
+    operator
+        Plays the operator and the machine (see :class:`OperatorSource`).
+    control_period_s
+        The plant's step; the supervisor answers every step.
+    lockstep
+        True: a command is taken only if its ``StepEcho`` equals the step just
+        published (deterministic, the plant is the time master).  False (real
+        time): the latest valid command is taken whatever its echo.
+    alternator_vref_V, alternator_enable
+        Plant inputs that no frame carries (regulator set point; test case 1
+        of Table 3 runs with the alternator belt off).
+    """
+
+    def __init__(
+        self,
+        plant: Plant,
+        codec: MessageCodec,
+        operator: OperatorSource,
+        control_period_s: float = 0.002,
+        *,
+        lockstep: bool = True,
+        max_counter_delta: int = 3,
+        alternator_vref_V: float = 14.2,
+        alternator_enable: bool = True,
+    ) -> None:
+        self.plant = plant
+        self.codec = codec
+        self.operator = operator
+        self.dt = control_period_s
+        self.lockstep = lockstep
+        self.alternator_vref_V = alternator_vref_V
+        self.alternator_enable = alternator_enable
+        self.tx = Transmitter(codec, "PLANT")
+        self.rx = Receiver(codec, max_counter_delta=max_counter_delta, accept={"SUP_ENGINE_CMD", "SUP_ESS_STATUS"})
+        self.step_k = 0
+        self.t_s = 0.0
+        self._pending: ActuatorCommand | None = None
+        self.last_status: dict[str, float | int | None] | None = None
+        self.deadline_misses = 0
+        self.stale_echoes = 0
+        self._next_due: dict[str, float] = {name: 0.0 for name, md in codec.by_name.items() if md.sender == "PLANT"}
+        self._fuel_g_prev = 0.0
+        self._fuel_t_prev = 0.0
+        self._fuel_rate_L_h = 0.0
+        self.last_readings: SensorReadings | None = None
+        self.last_operator: OperatorFrame | None = None
+
+    # ------------------------------------------------------------------ receive
+    def on_frame(self, msg: can.Message) -> Decoded | Rejected | None:
+        r = self.rx.receive(msg)
+        if isinstance(r, Decoded):
+            if r.name == "SUP_ENGINE_CMD":
+                if self.lockstep and int(r.signals["StepEcho"]) != (self.step_k & 0xFFFF):
+                    self.stale_echoes += 1
+                else:
+                    self._pending = command_from_signals(r.signals)
+            elif r.name == "SUP_ESS_STATUS":
+                self.last_status = r.signals
+        return r
+
+    @property
+    def command_pending(self) -> bool:
+        return self._pending is not None
+
+    # ------------------------------------------------------------------ step
+    def initial_frames(self) -> list[can.Message]:
+        """The frames of step 0 (state before any command), so the supervisor can answer step 0."""
+        readings = self.plant.readings() if hasattr(self.plant, "readings") else None
+        op = self.operator(0.0, 0.0)
+        self.last_operator = op
+        if readings is None:
+            return []
+        self.last_readings = readings
+        return self._frames(readings, op)
+
+    def step(self) -> list[can.Message]:
+        """Advance one control period with the command that arrived; return the frames due."""
+        cmd = self._pending
+        self._pending = None
+        if cmd is None:
+            self.deadline_misses += 1
+        speed = self.last_readings.engine_speed_rpm if self.last_readings is not None else 0.0
+        op = self.operator(self.t_s, speed)
+        inputs = PlantInputs(
+            load_torque_Nm=op.load_torque_Nm,
+            alternator_enable=self.alternator_enable,
+            alternator_vref_V=self.alternator_vref_V,
+            ambient_temp_C=op.ambient_temp_C,
+        )
+        readings = self.plant.step(cmd, inputs, self.dt)
+        self.step_k += 1
+        self.t_s = self.step_k * self.dt
+        self.last_readings = readings
+        self.last_operator = op
+        return self._frames(readings, op)
+
+    def _due(self, name: str) -> bool:
+        if self.t_s + 1e-9 >= self._next_due[name]:
+            period = self.codec.by_name[name].cycle_time_s
+            # keep the grid: next due is the next multiple of the period after now
+            self._next_due[name] = (math.floor(self.t_s / period + 1e-6) + 1) * period
+            return True
+        return False
+
+    def _frames(self, r: SensorReadings, op: OperatorFrame) -> list[can.Message]:
+        t = self.t_s
+        out: list[can.Message] = []
+        frame = self.tx.frame
+        if self._due("PLANT_ELEC"):
+            out.append(
+                frame(
+                    "PLANT_ELEC",
+                    {
+                        "SolenoidFb": int(r.solenoid_feedback),
+                        "PinionEngaged": int(r.pinion_engaged),
+                        "WatchdogTripped": int(r.watchdog_tripped),
+                        "StarterCurrent": _clip(r.starter_current_A, 0.0, 2000.0),
+                        "BatteryVoltage": _clip(r.battery_voltage_V, 0.0, 40.0),
+                        "BatteryCurrent": _clip(r.battery_current_A, -1000.0, 1000.0),
+                        "StarterSpeed": _clip(r.starter_speed_rpm, 0.0, 20000.0),
+                    },
+                    t,
+                )
+            )
+        if self._due("PLANT_OPERATOR"):
+            out.append(
+                frame(
+                    "PLANT_OPERATOR",
+                    {
+                        "LockLever": int(op.lock_lever_engaged),
+                        "SeatSwitch": int(op.seat_occupied),
+                        "KeySwitch": int(op.key),
+                        "JoyLeftX": _clip(op.joystick_left_x, -1, 1),
+                        "JoyLeftY": _clip(op.joystick_left_y, -1, 1),
+                        "JoyRightX": _clip(op.joystick_right_x, -1, 1),
+                        "JoyRightY": _clip(op.joystick_right_y, -1, 1),
+                        "TravelLeft": _clip(op.travel_left, -1, 1),
+                        "TravelRight": _clip(op.travel_right, -1, 1),
+                    },
+                    t,
+                )
+            )
+        if self._due("PLANT_MACHINE"):
+            out.append(
+                frame(
+                    "PLANT_MACHINE",
+                    {
+                        "HydraulicDemand": _clip(op.hydraulic_demand_frac, 0.0, 1.0),
+                        "AlternatorCurrent": _clip(r.alternator_current_A, 0.0, 200.0),
+                        "AmbientTemp": _clip(op.ambient_temp_C, -40.0, 80.0),
+                        "CmdFramesRejected": self.rx.rejected_total & 0xFF,
+                        "DeadlineMisses": self.deadline_misses & 0xFF,
+                    },
+                    t,
+                )
+            )
+        if self._due("EEC1"):
+            if r.pinion_engaged:
+                starter_mode = 2
+            elif r.solenoid_feedback:
+                starter_mode = 1
+            else:
+                starter_mode = 0
+            out.append(
+                frame(
+                    "EEC1",
+                    {
+                        "EngineSpeed": _clip(abs(r.engine_speed_rpm), 0.0, 8031.875),
+                        "SrcAddrCtrlDev": 0x27,
+                        "EngStarterMode": starter_mode,
+                    },
+                    t,
+                )
+            )
+        if self._due("LFE1"):
+            dt = t - self._fuel_t_prev
+            if dt > 0:
+                self._fuel_rate_L_h = max(0.0, (r.fuel_used_g - self._fuel_g_prev) / dt) * 3600.0 / (DIESEL_DENSITY_KG_PER_L * 1000.0)
+            self._fuel_g_prev, self._fuel_t_prev = r.fuel_used_g, t
+            out.append(frame("LFE1", {"FuelRate": _clip(self._fuel_rate_L_h, 0.0, 3212.0)}, t))
+        if self._due("ET1"):
+            out.append(frame("ET1", {"EngCoolantTemp": _clip(r.coolant_temp_C, -40.0, 210.0)}, t))
+        if self._due("VEP1"):
+            out.append(
+                frame(
+                    "VEP1",
+                    {
+                        "NetBatteryCurrent": _clip(-r.battery_current_A, -125.0, 125.0),
+                        "AlternatorCurrentJ": _clip(r.alternator_current_A, 0.0, 250.0),
+                        "ChargingSysPotential": _clip(r.battery_voltage_V, 0.0, 3212.0),
+                        "BatteryPotential": _clip(r.battery_voltage_V, 0.0, 3212.0),
+                    },
+                    t,
+                )
+            )
+        angle = r.crank_angle_deg
+        synced = angle is not None and math.isfinite(angle)
+        self._due("PLANT_CRANK")
+        out.append(
+            frame(
+                "PLANT_CRANK",
+                {
+                    "CrankSync": int(synced),
+                    "CrankAngle": _clip(angle, 0.0, 719.9875) if synced else 0.0,
+                    "EngineSpeedHr": _clip(r.engine_speed_rpm, -4000.0, 4000.0),
+                    "PlantStep": self.step_k & 0xFFFF,
+                },
+                t,
+            )
+        )
+        return out

@@ -1,0 +1,326 @@
+"""The supervisor as a CAN node: frames in, decisions, frames out - no I/O.
+
+:class:`SupervisorNode` wires the pieces of the supervisor together:
+
+* the receive path (:class:`ess.messages.Receiver`: DLC, CRC, counter and range
+  checks, counted rejections) and the stale-input monitor;
+* the estimators (:class:`supervisor.estimation.SocEstimator`; the crank Kalman
+  filter lives in the start manager) - the supervisor never sees the plant's
+  true states;
+* the ESS decision logic (:class:`supervisor.ess_logic.EssController`);
+* the start manager and idle governor (:class:`supervisor.start_control.StartManager`);
+* the safety gate: the starter only when the ESS logic permits it and the
+  starter-relevant inputs are fresh and valid; fuel only while the crank signal
+  is fresh;
+* the frame builders for ``SUP_ENGINE_CMD`` (every tick, echoing the plant's
+  step) and ``SUP_ESS_STATUS`` (at its DBC cycle time).
+
+Time: with ``time_source="step"`` (in-process and lockstep runs) the node's time
+is the plant's step counter times the control period, unwrapped from the 16-bit
+``PlantStep`` - the same numbers whatever the speed of the machine it runs on.
+With ``time_source="frame"`` (real time, gateway) it is the frames' receive
+timestamps.  Nothing here reads a clock.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import can
+
+from ess import paths
+from ess.config import load, param
+from ess.messages import BusConfig, Decoded, MessageCodec, ReceiveMonitor, Receiver, Rejected, Transmitter, load_bus_config
+from supervisor.ess_logic import EssController, EssInputs, EssOutputs, EssState, InhibitReason
+from supervisor.ess_params import EssParams, load_ess_params
+from supervisor.estimation import SocEstimator
+from supervisor.params import ControllerParams, load_controller_params
+from supervisor.start_control import EngineCommand, EngineMeasurement, StartManager
+
+log = logging.getLogger(__name__)
+
+# Messages the supervisor needs, and which of them gate the starter and the fuel.
+REQUIRED = ("PLANT_CRANK", "PLANT_ELEC", "PLANT_OPERATOR", "PLANT_MACHINE", "ET1")
+STARTER_INPUTS = ("PLANT_CRANK", "PLANT_ELEC")
+FUEL_INPUTS = ("PLANT_CRANK",)
+START_PHASE_CODE = {"idle": 0, "cranking": 1, "handover": 2, "running": 3, "failed": 4}
+
+
+@dataclass(frozen=True)
+class NodeParams:
+    """``config/node.toml``: how the supervisor node runs the controllers."""
+
+    control_period_s: float = param(0.0005, 0.05)
+    start_method: str = param(choices=("traditional", "proposed", "inverse-only", "pi-only"))
+    ess_enabled: bool = param()
+    work_speed_rpm: float = param(800.0, 2400.0)
+    work_demand_min_frac: float = param(0.0, 1.0)
+    invalid_hold_s: float = param(0.0, 10.0)
+
+
+def load_node_params(*paths_: str | Path, overrides: dict[str, Any] | None = None) -> NodeParams:
+    return load(NodeParams, *(paths_ or (paths.config_file("node"),)), overrides=overrides)
+
+
+@dataclass
+class TickRecord:
+    """What the node decided at one tick (for logs, traces and the harness)."""
+
+    t_s: float
+    command: EngineCommand
+    ess: EssOutputs
+    soc_estimate: float
+    stale: frozenset[str]
+    invalid: bool
+    start_phase: str
+    starter_gated: bool
+    events: tuple[str, ...] = field(default_factory=tuple)
+
+
+class SupervisorNode:
+    """The supervisor between a receive path and a transmit path.
+
+    Call :meth:`on_frame` for every received frame, and :meth:`tick` once per
+    plant control step (after that step's ``PLANT_CRANK`` arrived); send the
+    frames :meth:`tick` returns.
+    """
+
+    def __init__(
+        self,
+        codec: MessageCodec,
+        ctrl: ControllerParams,
+        ess: EssParams,
+        node: NodeParams,
+        bus_cfg: BusConfig,
+        *,
+        time_source: str = "step",
+    ) -> None:
+        if time_source not in ("step", "frame"):
+            raise ValueError("time_source must be 'step' or 'frame'")
+        self.codec = codec
+        self.ctrl_params = ctrl
+        self.node_params = node
+        self.time_source = time_source
+        self.dt = node.control_period_s
+        self.rx = Receiver(codec, max_counter_delta=bus_cfg.monitor.max_counter_delta, accept=REQUIRED + ("EEC1", "LFE1", "VEP1"))
+        self.monitor = ReceiveMonitor.for_messages(codec, REQUIRED, bus_cfg.monitor.stale_after_periods)
+        self.tx = Transmitter(codec, "SUPERVISOR")
+        self.ess = EssController(ess)
+        self.start = StartManager(ctrl, node.start_method)
+        self.soc = SocEstimator(ctrl.battery, ctrl.soc_estimator)
+        self.ess_enabled = node.ess_enabled
+        self._soc_est = ctrl.soc_estimator.initial_soc
+        self._last_reject_t: dict[str, float] = {}
+        self._step_unwrapped: int | None = None
+        self._plant_step = 0
+        self._prev_request = ""
+        self._next_status_t = 0.0
+        self._last_elec_t = -math.inf
+        self.now_s = 0.0
+        self.last: TickRecord | None = None
+        self.fault_reported = False
+
+    @classmethod
+    def from_config(
+        cls,
+        *,
+        controllers: tuple[str | Path, ...] = (),
+        ess: tuple[str | Path, ...] = (),
+        node: tuple[str | Path, ...] = (),
+        node_overrides: dict[str, Any] | None = None,
+        codec: MessageCodec | None = None,
+        time_source: str = "step",
+    ) -> SupervisorNode:
+        from ess.messages import load_codec
+
+        return cls(
+            codec or load_codec(),
+            load_controller_params(*controllers),
+            load_ess_params(*ess),
+            load_node_params(*node, overrides=node_overrides),
+            load_bus_config(),
+            time_source=time_source,
+        )
+
+    # ------------------------------------------------------------------ receive
+    def _step_time(self, step16: int) -> float:
+        if self._step_unwrapped is None:
+            self._step_unwrapped = step16
+        else:
+            delta = (step16 - self._step_unwrapped) & 0xFFFF
+            if delta >= 0x8000:  # an old or reordered frame
+                delta -= 0x10000
+            self._step_unwrapped += delta
+        return self._step_unwrapped * self.dt
+
+    def on_frame(self, msg: can.Message) -> Decoded | Rejected | None:
+        """Check and file one received frame (never raises)."""
+        r = self.rx.receive(msg)
+        if isinstance(r, Decoded):
+            if self.time_source == "step":
+                if r.name == "PLANT_CRANK":
+                    self._plant_step = int(r.signals["PlantStep"])
+                    self.now_s = self._step_time(self._plant_step)
+                r = Decoded(r.name, self.now_s, r.signals)
+            else:
+                self.now_s = max(self.now_s, r.timestamp)
+                if r.name == "PLANT_CRANK":
+                    self._plant_step = int(r.signals["PlantStep"])
+            self.monitor.update(r)
+            if r.name == "PLANT_ELEC":
+                s = r.signals
+                est = self.soc.update(r.timestamp, float(s["BatteryCurrent"]), float(s["BatteryVoltage"]))
+                self._soc_est = min(max(est.soc, 0.0), 1.0)
+        elif isinstance(r, Rejected) and r.name is not None:
+            self._last_reject_t[r.name] = self.now_s
+        return r
+
+    # ------------------------------------------------------------------ tick
+    def _value(self, msg: str, sig: str, default: float) -> float:
+        v = self.monitor.value(msg, sig)
+        return default if v is None else float(v)
+
+    def _invalid(self, now: float) -> bool:
+        hold = self.node_params.invalid_hold_s
+        for name in REQUIRED:
+            t = self._last_reject_t.get(name)
+            if t is not None and now - t <= hold:
+                return True
+        return False
+
+    def measurement(self, now: float) -> EngineMeasurement:
+        sync = self._value("PLANT_CRANK", "CrankSync", 0.0) > 0.5
+        return EngineMeasurement(
+            t_s=now,
+            crank_angle_deg=self._value("PLANT_CRANK", "CrankAngle", math.nan) if sync else math.nan,
+            engine_speed_rpm=self._value("PLANT_CRANK", "EngineSpeedHr", 0.0),
+            starter_current_A=self._value("PLANT_ELEC", "StarterCurrent", 0.0),
+            starter_speed_rpm=self._value("PLANT_ELEC", "StarterSpeed", 0.0),
+            solenoid_feedback=self._value("PLANT_ELEC", "SolenoidFb", 0.0) > 0.5,
+            battery_voltage_V=self._value("PLANT_ELEC", "BatteryVoltage", math.nan),
+            battery_current_A=self._value("PLANT_ELEC", "BatteryCurrent", 0.0),
+            coolant_temp_C=self._value("ET1", "EngCoolantTemp", math.nan),
+            load_demand=self._value("PLANT_MACHINE", "HydraulicDemand", 0.0),
+        )
+
+    def tick(self, now_s: float | None = None) -> list[can.Message]:
+        """Decide for this control step and return the frames to send."""
+        now = self.now_s if now_s is None else now_s
+        stale = self.monitor.stale(now)
+        invalid = self._invalid(now)
+        meas = self.measurement(now)
+        v = self.monitor.value
+        ess_in = EssInputs(
+            t_s=now,
+            engine_speed_rpm=meas.engine_speed_rpm,
+            key=int(self._value("PLANT_OPERATOR", "KeySwitch", 0.0)),
+            joystick_left_x=self._value("PLANT_OPERATOR", "JoyLeftX", 0.0),
+            joystick_left_y=self._value("PLANT_OPERATOR", "JoyLeftY", 0.0),
+            joystick_right_x=self._value("PLANT_OPERATOR", "JoyRightX", 0.0),
+            joystick_right_y=self._value("PLANT_OPERATOR", "JoyRightY", 0.0),
+            travel_left=self._value("PLANT_OPERATOR", "TravelLeft", 0.0),
+            travel_right=self._value("PLANT_OPERATOR", "TravelRight", 0.0),
+            lock_lever_engaged=bool(v("PLANT_OPERATOR", "LockLever")),
+            seat_occupied=bool(v("PLANT_OPERATOR", "SeatSwitch")),
+            hydraulic_demand_frac=meas.load_demand,
+            soc_estimate=self._soc_est,
+            battery_voltage_V=meas.battery_voltage_V,
+            coolant_temp_C=meas.coolant_temp_C,
+            inputs_stale=bool(stale),
+            inputs_invalid=invalid,
+            start_phase=self.start.phase,
+            ess_enabled=self.ess_enabled,
+        )
+        out = self.ess.update(ess_in)
+        for e in out.events:
+            log.info("t=%.3f s ESS %s: %s", now, out.state.name, e)
+
+        # the ESS request drives the start manager
+        req = out.engine_request
+        sm = self.start
+        if req == "start":
+            if self._prev_request != "start" or sm.phase in ("idle", "failed"):
+                if sm.phase not in ("cranking", "handover"):
+                    sm.begin(now)
+        elif req == "run":
+            if sm.phase in ("idle", "failed"):
+                sm.run_at(self.ctrl_params.speeds.target_idle_rpm, now)
+        else:  # stop, off
+            if sm.phase != "idle":
+                sm.stop()
+        self._prev_request = req
+        if sm.phase == "running":
+            working = meas.load_demand >= self.node_params.work_demand_min_frac
+            sm.set_speed_command(self.node_params.work_speed_rpm if working else self.ctrl_params.speeds.target_idle_rpm)
+        cmd = sm.update(meas, now)
+
+        # safety gate (falls to the safe side)
+        gated = False
+        starter_inputs_ok = not (stale & set(STARTER_INPUTS)) and not invalid
+        pinion_in = self._value("PLANT_ELEC", "PinionEngaged", 0.0) > 0.5
+        engage_ok = out.pinion_engage_permitted or (pinion_in and out.starter_permitted)
+        if (cmd.solenoid or cmd.starter_torque_cmd_Nm > 0.0) and not (out.starter_permitted and engage_ok and starter_inputs_ok):
+            cmd = replace(cmd, solenoid=False, starter_torque_cmd_Nm=0.0)
+            gated = True
+        if cmd.injection_enable and (stale & set(FUEL_INPUTS) or req in ("stop", "off")):
+            cmd = replace(cmd, injection_enable=False, fuel_mass_mg_per_stroke=0.0)
+        if stale and not self.fault_reported:
+            log.warning("t=%.3f s inputs stale: %s; starter withheld", now, ", ".join(sorted(stale)))
+            self.fault_reported = True
+        elif not stale:
+            self.fault_reported = False
+
+        self.last = TickRecord(now, cmd, out, self._soc_est, stale, invalid, sm.phase, gated, out.events)
+        frames = [self._engine_cmd_frame(cmd, now)]
+        if now + 1e-9 >= self._next_status_t:
+            period = self.codec.by_name["SUP_ESS_STATUS"].cycle_time_s
+            self._next_status_t = (math.floor(now / period + 1e-6) + 1) * period
+            frames.append(self._status_frame(out, stale, now))
+        return frames
+
+    # ------------------------------------------------------------------ frames
+    def _engine_cmd_frame(self, cmd: EngineCommand, now: float) -> can.Message:
+        return self.tx.frame(
+            "SUP_ENGINE_CMD",
+            {
+                "SolenoidCmd": int(cmd.solenoid),
+                "StarterMode": 1 if cmd.starter_mode == "torque" else 0,
+                "InjectionEnable": int(cmd.injection_enable),
+                "StarterTorqueCmd": min(max(cmd.starter_torque_cmd_Nm, 0.0), 60.0),
+                "FuelMassCmd": min(max(cmd.fuel_mass_mg_per_stroke, 0.0), 150.0),
+                "StepEcho": self._plant_step & 0xFFFF,
+            },
+            now,
+        )
+
+    def _status_frame(self, out: EssOutputs, stale: frozenset[str], now: float) -> can.Message:
+        vals: dict[str, Any] = {
+            "EssState": int(out.state),
+            "RestartReason": int(out.restart_reason),
+            "SocEstimate": min(max(self._soc_est, 0.0), 1.0),
+            "StopCount": out.stops & 0xFF,
+            "EssEnabled": int(self.ess_enabled),
+            "StarterPermitted": int(out.starter_permitted),
+            "InputsStale": int(bool(stale)),
+            "StartPhase": START_PHASE_CODE.get(self.start.phase, 0),
+        }
+        for flag in InhibitReason:
+            if flag.name is None or flag.value == 0:
+                continue
+            vals["Inh" + "".join(w.capitalize() for w in flag.name.split("_"))] = int(bool(out.inhibit & flag))
+        return self.tx.frame("SUP_ESS_STATUS", vals, now)
+
+    def safe_frames(self) -> list[can.Message]:
+        """The command to send on shutdown: starter off, no fuel."""
+        return [self._engine_cmd_frame(EngineCommand.stop(), self.now_s)]
+
+
+def ess_state_name(code: int) -> str:
+    try:
+        return EssState(code).name
+    except ValueError:
+        return f"UNKNOWN({code})"
