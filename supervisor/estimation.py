@@ -25,7 +25,13 @@ what a tooth signal really says:
   on, three pitches across the missing-tooth gap): a predicted angle beyond that
   edge is pulled back to it (and one behind the last edge forward to it), which
   is what brings the speed estimate down to zero when the engine stops;
+* no tooth for ``standstill_timeout_s`` means the crank is at rest (speed and
+  acceleration set to zero), and the speed is projected onto omega >= 0 (the
+  crank is never driven backwards);
 * the 720 deg wrap is removed by unwrapping each reading against the prediction;
+* the ECU's tooth-period speed on the bus is computed from exact edge times
+  and is far better than anything a 2 ms sample of the tooth angle can give at
+  speed, so it is fused as a second measurement of omega when available;
 * before sync (NaN) the filter is not running; ``speed_hint_rpm`` (the bus speed
   signal) seeds the speed when sync arrives.
 """
@@ -97,6 +103,7 @@ class CrankKalman:
         self.synced = False
         self._t: float | None = None
         self._last_edge = 0.0  # unwrapped rad
+        self._t_edge = 0.0
         self._last_raw = math.nan
 
     # -------------------------------------------------------------- helpers
@@ -113,6 +120,7 @@ class CrankKalman:
         self.kf.P = np.diag([self._pitch**2, self.s.initial_speed_std_rad_s**2, self.s.initial_accel_std_rad_s2**2])
         self._last_edge = z_rad
         self._t = t_s
+        self._t_edge = t_s
         self.synced = True
 
     def _estimate(self, t_s: float) -> CrankEstimate:
@@ -131,8 +139,11 @@ class CrankKalman:
     def update(self, t_s: float, crank_angle_deg: float, speed_hint_rpm: float | None = None) -> CrankEstimate:
         """One measurement: tooth angle (0-720 deg, NaN before sync) at time ``t_s``.
 
-        ``speed_hint_rpm`` (the bus speed) is used only to seed the speed at
-        sync and is returned as the speed while there is no sync.
+        ``speed_hint_rpm`` is the bus engine-speed signal (the ECU's tooth-period
+        speed).  It seeds the speed at sync, is returned as the speed while there
+        is no sync, and - with ``fuse_bus_speed`` - is fused as a second
+        measurement of omega with std ``speed_meas_std_rpm``.  ``None`` means
+        angle only.
         """
         if not math.isfinite(crank_angle_deg):
             if self.synced:
@@ -173,12 +184,24 @@ class CrankKalman:
             kf.update(np.array([z_u + 0.5 * travel]), R=np.array([[r]]))
             self._last_edge = z_u
             self._last_raw = crank_angle_deg
+            self._t_edge = t_s
         else:
             nxt = self._last_edge + self._next_pitch(self._last_edge)
             if th_pred > nxt:  # we would have seen the next tooth
                 kf.update(np.array([nxt]), R=np.array([[self._floor_var]]))
             elif th_pred < self._last_edge:  # the wheel does not run backwards past an edge we saw
                 kf.update(np.array([self._last_edge]), R=np.array([[self._floor_var]]))
+            if t_s - self._t_edge > self.s.standstill_timeout_s:  # no tooth for that long: at rest
+                kf.x[1] = 0.0
+                kf.x[2] = 0.0
+        if self.s.fuse_bus_speed and speed_hint_rpm is not None and math.isfinite(speed_hint_rpm):
+            sd = self.s.speed_meas_std_rpm * math.pi / 30.0
+            kf.update(np.array([speed_hint_rpm * math.pi / 30.0]), R=np.array([[sd * sd]]), H=np.array([[0.0, 1.0, 0.0]]))
+        # The crank does not turn backwards under the starter or combustion:
+        # project the state onto omega >= 0 (constrained KF by estimate projection).
+        if kf.x[1] < 0.0:
+            kf.x[1] = 0.0
+            kf.x[2] = max(float(kf.x[2]), 0.0)
         return self._estimate(t_s)
 
 

@@ -196,6 +196,7 @@ class StarterLimits:
 
     torque_max_Nm: float = param(0.0, 500.0, doc="ESS motor torque limit at its shaft")
     torque_constant_Nm_per_A: float = param(1.0e-3, 10.0, doc="ESS motor k_tau, eq. (38)")
+    power_max_W: float = param(100.0, 1.0e5, doc="ESS motor mechanical power limit: torque <= P / omega_motor")
     current_limit_A: float = param(1.0, 5000.0)
     battery_voltage_min_V: float = param(1.0, 100.0)
     voltage_margin_V: float = param(0.01, 10.0, doc="torque limit derates linearly over this margin above the minimum")
@@ -217,6 +218,9 @@ class CrankKalmanSettings:
     initial_speed_std_rad_s: float = param(0.01, 1000.0)
     initial_accel_std_rad_s2: float = param(0.01, 1.0e5)
     dt_max_s: float = param(1.0e-3, 10.0, doc="a larger measurement gap re-initialises the filter")
+    fuse_bus_speed: bool = param(doc="also fuse the bus tooth-period speed as a measurement of omega")
+    speed_meas_std_rpm: float = param(0.01, 500.0, doc="std of that speed signal (noise + half-tooth-period lag)")
+    standstill_timeout_s: float = param(1.0e-3, 10.0, doc="no new tooth for this long means the crank is at rest")
 
 
 @dataclass(frozen=True)

@@ -661,7 +661,12 @@ class StartManager:
         return EngineCommand(solenoid, "battery", 0.0, inject, fuel)
 
     def _torque_limit(self, meas: EngineMeasurement, dt: float) -> float:
-        """Starter torque limit from the motor rating, the current limit and the battery voltage."""
+        """Starter torque limit from the motor rating and power, the current limit and the battery voltage.
+
+        Knowing the limit the plant will apply lets the adaptive law stop
+        integrating (anti-windup) instead of winding up against a limit it
+        cannot see.
+        """
         st = self.p.starter
         lim = st.torque_max_Nm
         # Current: the motor current is ~ proportional to torque, so scale the
@@ -669,7 +674,9 @@ class StartManager:
         i = meas.starter_current_A
         if math.isfinite(i) and i > st.current_limit_A and self._last_cmd_Nm > 0.0:
             lim = min(lim, self._last_cmd_Nm * st.current_limit_A / i)
-        lim = min(lim, st.torque_constant_Nm_per_A * st.current_limit_A * 4.0)  # never > 4x the static current estimate
+        w_motor = max(meas.engine_speed_rpm, 0.0) * _RPM * self.p.driveline.ring_gear_ratio
+        if w_motor > 0.0:
+            lim = min(lim, st.power_max_W / w_motor)  # the motor's power limit
         # Battery voltage: derate linearly over the margin above the minimum (filtered).
         v = meas.battery_voltage_V
         target = 1.0 if not math.isfinite(v) else min(max((v - st.battery_voltage_min_V) / st.voltage_margin_V, 0.0), 1.0)
