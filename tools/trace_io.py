@@ -1,0 +1,434 @@
+"""Reading and writing bus traces: candump ``-L`` logs, Vector ``.asc`` and ``.blf``.
+
+The format is chosen from the file extension, as python-can does:
+
+* ``.log`` - can-utils ``candump -L`` lines, e.g.
+  ``(1700000000.123456) vcan0 18FF2127#0102030405060708`` (python-can's
+  :class:`can.io.CanutilsLogWriter` appends `` R``/`` T``; both are read).
+  python-can's :class:`can.io.CanutilsLogReader` builds a :class:`can.Message`
+  per line, which costs several microseconds a frame (measured by
+  ``ess bench trace``), so :func:`iter_candump` parses the lines itself into
+  plain tuples;
+* ``.asc`` / ``.blf`` - python-can's readers and writers (slower, but these
+  formats are not on the hot path of a 1-hour trace here).
+
+Every reader yields :data:`Frame` tuples, the one representation the trace
+tools share::
+
+    (timestamp_s, arbitration_id, is_extended, kind, dlc, data)
+
+``kind`` is :data:`DATA`, :data:`REMOTE` or :data:`ERROR`; ``data`` is
+``bytes`` (empty for remote and error frames).  A tuple, not a class: it is
+built two million times for a 1-hour trace.
+"""
+
+from __future__ import annotations
+
+import binascii
+import logging
+import os
+import sys
+import time
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import IO, Any
+
+import can
+
+from ess.errors import TraceError
+
+log = logging.getLogger(__name__)
+
+DATA = 0
+REMOTE = 1
+ERROR = 2
+
+Frame = tuple[float, int, bool, int, int, bytes]
+
+CAN_ERR_FLAG = 0x20000000
+CAN_ERR_BUSERROR = 0x00000080
+
+SUFFIXES = (".log", ".asc", ".blf")
+
+
+def trace_format(path: str | Path) -> str:
+    """The trace format of ``path`` from its extension: ``log``, ``asc`` or ``blf``."""
+    suffix = Path(path).suffix.lower()
+    if suffix not in SUFFIXES:
+        raise TraceError(f"{path}: unknown trace format {suffix or '(no extension)'!r}; use one of {', '.join(SUFFIXES)}")
+    return suffix[1:]
+
+
+# --------------------------------------------------------------------------- progress
+
+
+class Progress:
+    """A progress bar on stderr when it is a terminal; silent otherwise.
+
+    Parameters
+    ----------
+    total
+        Amount of work (bytes of input, frames, ...); 0 when unknown.
+    label
+        Text in front of the bar.
+    stream
+        Where to draw; ``sys.stderr`` by default.
+    enabled
+        Force on or off; by default on exactly when ``stream`` is a TTY.
+    """
+
+    def __init__(self, total: int, label: str, stream: IO[str] | None = None, enabled: bool | None = None) -> None:
+        self.stream = stream if stream is not None else sys.stderr
+        self.total = max(0, int(total))
+        self.label = label
+        if enabled is None:
+            isatty = getattr(self.stream, "isatty", None)
+            enabled = bool(isatty and isatty())
+        self.enabled = enabled
+        self._last_draw = 0.0
+        self._t0 = time.monotonic()
+        self.done = 0
+
+    def update(self, done: int, frames: int | None = None) -> None:
+        """Report ``done`` units of work so far (redraws at most 10 times a second)."""
+        self.done = done
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if now - self._last_draw < 0.1:
+            return
+        self._last_draw = now
+        self._draw(frames)
+
+    def _draw(self, frames: int | None) -> None:
+        extra = f" {frames:,} frames" if frames is not None else ""
+        el = time.monotonic() - self._t0
+        if self.total:
+            frac = min(1.0, self.done / self.total)
+            n = int(30 * frac)
+            bar = "#" * n + "-" * (30 - n)
+            self.stream.write(f"\r{self.label} [{bar}] {100 * frac:5.1f}%{extra} {el:5.1f} s")
+        else:
+            self.stream.write(f"\r{self.label}{extra} {el:5.1f} s")
+        self.stream.flush()
+
+    def close(self, frames: int | None = None) -> None:
+        if self.enabled:
+            self.done = self.total or self.done
+            self._draw(frames)
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+# --------------------------------------------------------------------------- candump
+
+
+def parse_candump_line(line: str | bytes) -> tuple[Frame, str] | None:
+    """Parse one ``candump -L`` line into ``(frame, channel)``; None for a blank line.
+
+    Raises
+    ------
+    ValueError
+        The line is not in ``candump -L`` format.
+    """
+    if isinstance(line, str):
+        line = line.encode("ascii")
+    parts = line.split()
+    if not parts:
+        return None
+    frame = _parse_parts(parts)
+    return frame, parts[1].decode("ascii", "replace")
+
+
+def _parse_parts(parts: list[bytes]) -> Frame:
+    n = len(parts)
+    if n != 3 and not (n == 4 and parts[3] in (b"R", b"T", b"r", b"t")):
+        raise ValueError("expected '(timestamp) interface id#data'")
+    ts_b = parts[0]
+    if ts_b[:1] != b"(" or ts_b[-1:] != b")":
+        raise ValueError("timestamp not in parentheses")
+    ts = float(ts_b[1:-1])
+    fr = parts[2]
+    i = fr.find(b"#")
+    if i <= 0:
+        raise ValueError("no '#' between identifier and data")
+    id_b = fr[:i]
+    if len(id_b) not in (3, 8):
+        raise ValueError("identifier must have 3 (11-bit) or 8 (29-bit) hex digits")
+    can_id = int(id_b, 16)
+    rest = fr[i + 1 :]
+    if rest[:1] == b"#":  # CAN FD: id##<flags><data>
+        rest = rest[2:]
+    if rest[:1] in (b"R", b"r"):
+        dlc = int(rest[1:]) if len(rest) > 1 else 0
+        return (ts, can_id & 0x1FFFFFFF, len(id_b) == 8, REMOTE, dlc, b"")
+    data = binascii.unhexlify(rest)
+    if len(id_b) == 8 and can_id & CAN_ERR_FLAG:
+        return (ts, can_id & 0x1FFFFFFF, True, ERROR, len(data), data)
+    return (ts, can_id, len(id_b) == 8, DATA, len(data), data)
+
+
+def iter_candump(path: str | Path, progress: Progress | None = None) -> Iterator[Frame]:
+    """Frames of a ``candump -L`` log, fast (no :class:`can.Message` per line).
+
+    Raises
+    ------
+    TraceError
+        The file is missing or a line is not in ``candump -L`` format (the
+        message names the line number).
+    """
+    try:
+        fh = open(path, "rb")  # noqa: SIM115 - closed in finally
+    except OSError as exc:
+        raise TraceError(f"cannot read trace {path}: {exc.strerror or exc}") from None
+    lineno = 0
+    try:
+        unhex = binascii.unhexlify
+        for lineno, line in enumerate(fh, 1):
+            # the common case inline: a classic data frame, optional R/T suffix
+            parts = line.split()
+            try:
+                np_ = len(parts)
+                if np_ == 3 or (np_ == 4 and parts[3] in (b"R", b"T")):
+                    fr = parts[2]
+                    i = fr.find(b"#")
+                    ts_b = parts[0]
+                    # 35 '#', 82 'R', 114 'r', 40 '(', 41 ')'
+                    if (i == 8 or i == 3) and ts_b[0] == 40 and ts_b[-1] == 41 and (len(fr) == i + 1 or fr[i + 1] not in (35, 82, 114)):
+                        can_id = int(fr[:i], 16)
+                        if not (i == 8 and can_id & CAN_ERR_FLAG):
+                            data = unhex(fr[i + 1 :])
+                            yield (float(ts_b[1:-1]), can_id, i == 8, DATA, len(data), data)
+                            if progress is not None and not lineno & 0xFFFF:
+                                progress.update(fh.tell(), lineno)
+                            continue
+                if not parts:
+                    continue
+                yield _parse_parts(parts)
+            except (ValueError, binascii.Error) as exc:
+                snippet = line[:80].decode("ascii", "replace").rstrip()
+                raise TraceError(f"{path}:{lineno}: not a candump -L line ({exc}): {snippet!r}") from None
+    finally:
+        fh.close()
+    if progress is not None:
+        progress.close(lineno)
+
+
+def format_candump(frame: Frame, channel: str = "vcan0") -> str:
+    """One ``candump -L`` line (without the newline), as can-utils writes it."""
+    ts, fid, ext, kind, dlc, data = frame
+    if kind == ERROR:
+        ident = f"{CAN_ERR_FLAG | fid:08X}"
+    else:
+        ident = f"{fid:08X}" if ext else f"{fid:03X}"
+    if kind == REMOTE:
+        payload = "R" if not dlc else f"R{dlc}"
+    else:
+        payload = data.hex().upper()
+    return f"({ts:.6f}) {channel} {ident}#{payload}"
+
+
+def write_candump(path: str | Path, frames: Iterable[Frame], channel: str = "vcan0") -> int:
+    """Write frames as a ``candump -L`` log (can-utils' exact format); returns the count.
+
+    The bulk writer for benchmarks and large generated traces; the record
+    command uses python-can's writers.
+    """
+    n = 0
+    with open(path, "w", encoding="ascii", newline="\n") as fh:
+        buf: list[str] = []
+        for fr in frames:
+            buf.append(format_candump(fr, channel))
+            n += 1
+            if len(buf) >= 8192:
+                fh.write("\n".join(buf))
+                fh.write("\n")
+                buf.clear()
+        if buf:
+            fh.write("\n".join(buf))
+            fh.write("\n")
+    return n
+
+
+# --------------------------------------------------------------------------- python-can
+
+
+def message_to_frame(msg: can.Message) -> Frame:
+    """A :class:`can.Message` as a :data:`Frame` tuple."""
+    if msg.is_error_frame:
+        return (float(msg.timestamp or 0.0), msg.arbitration_id, True, ERROR, 0, b"")
+    if msg.is_remote_frame:
+        return (float(msg.timestamp or 0.0), msg.arbitration_id, bool(msg.is_extended_id), REMOTE, msg.dlc, b"")
+    data = bytes(msg.data)
+    return (float(msg.timestamp or 0.0), msg.arbitration_id, bool(msg.is_extended_id), DATA, msg.dlc, data)
+
+
+def frame_to_message(frame: Frame, channel: Any = None) -> can.Message:
+    """A :data:`Frame` tuple as a :class:`can.Message`."""
+    ts, fid, ext, kind, dlc, data = frame
+    if kind == ERROR:
+        return can.Message(timestamp=ts, is_error_frame=True, channel=channel)
+    return can.Message(
+        timestamp=ts,
+        arbitration_id=fid,
+        is_extended_id=ext,
+        is_remote_frame=kind == REMOTE,
+        dlc=dlc,
+        data=None if kind == REMOTE else data,
+        channel=channel,
+        check=False,
+    )
+
+
+def _iter_python_can(path: Path, progress: Progress | None) -> Iterator[Frame]:
+    n = 0
+    try:
+        reader = can.LogReader(str(path))
+    except OSError as exc:
+        raise TraceError(f"cannot read trace {path}: {exc.strerror or exc}") from None
+    except Exception as exc:  # python-can raises assorted errors on a corrupt header
+        raise TraceError(f"cannot read trace {path}: {exc}") from None
+    try:
+        it = iter(reader)
+        while True:
+            try:
+                msg = next(it)
+            except StopIteration:
+                break
+            except Exception as exc:  # corrupt body: struct.error, ValueError, zlib.error, ...
+                raise TraceError(f"{path}: corrupt {path.suffix} trace after {n} frames: {exc}") from None
+            n += 1
+            yield message_to_frame(msg)
+            if progress is not None and not n & 0x3FFF:
+                progress.update(n, n)
+    finally:
+        reader.stop()
+    if progress is not None:
+        progress.close(n)
+
+
+def iter_trace(path: str | Path, progress: bool | Progress = False) -> Iterator[Frame]:
+    """Frames of a trace file of any supported format, in file order.
+
+    Parameters
+    ----------
+    path
+        ``.log`` (candump ``-L``), ``.asc`` or ``.blf``.
+    progress
+        True to show a progress bar on a terminal (see :class:`Progress`).
+
+    Raises
+    ------
+    TraceError
+        Missing, unreadable or corrupt file, or an unknown extension.
+    """
+    p = Path(path)
+    fmt = trace_format(p)
+    if not p.is_file():
+        raise TraceError(f"trace {p} does not exist")
+    if progress is True:
+        total = os.path.getsize(p) if fmt == "log" else 0
+        progress = Progress(total, f"reading {p.name}")
+    prog = progress if isinstance(progress, Progress) else None
+    if fmt == "log":
+        return iter_candump(p, prog)
+    return _iter_python_can(p, prog)
+
+
+def read_messages(path: str | Path) -> Iterator[can.Message]:
+    """A trace as :class:`can.Message` objects (for code that needs python-can's type)."""
+    for fr in iter_trace(path):
+        yield frame_to_message(fr)
+
+
+def open_writer(path: str | Path, channel: str = "vcan0") -> can.io.MessageWriter:
+    """python-can's writer for ``path``'s extension (``.log``, ``.asc``, ``.blf``)."""
+    fmt = trace_format(path)
+    try:
+        if fmt == "log":
+            return can.io.CanutilsLogWriter(str(path), channel=channel)
+        if fmt == "asc":
+            return can.io.ASCWriter(str(path))
+        return can.io.BLFWriter(str(path))
+    except OSError as exc:
+        raise TraceError(f"cannot write trace {path}: {exc.strerror or exc}") from None
+
+
+class RotatingTraceWriter:
+    """Writes messages to ``OUT`` or, with rotation, ``OUT_000.ext``, ``OUT_001.ext``, ...
+
+    A new file starts when the current one reaches ``rotate_bytes`` (as
+    python-can's ``file_size()`` reports it) or spans ``rotate_s`` seconds of
+    message timestamps.  Each file is complete in itself (own header and
+    footer), so every standard tool opens any part of a long recording.
+
+    Parameters
+    ----------
+    path
+        Output path; its extension selects the format.
+    rotate_bytes, rotate_s
+        Rotation limits; 0 or None = no limit.  With neither, one file ``path``.
+    channel
+        Channel name written into candump logs when a message carries none.
+    """
+
+    def __init__(self, path: str | Path, rotate_bytes: int | None = None, rotate_s: float | None = None, channel: str = "vcan0") -> None:
+        self.path = Path(path)
+        trace_format(self.path)
+        self.rotate_bytes = int(rotate_bytes or 0)
+        self.rotate_s = float(rotate_s or 0.0)
+        self.channel = channel
+        self.rotating = bool(self.rotate_bytes or self.rotate_s)
+        self.files: list[Path] = []
+        self.frames = 0
+        self._writer: can.io.MessageWriter | None = None
+        self._file_t0: float | None = None
+        self._open_next()
+
+    def _open_next(self) -> None:
+        if self._writer is not None:
+            self._writer.stop()
+        if self.rotating:
+            p = self.path.with_name(f"{self.path.stem}_{len(self.files):03d}{self.path.suffix}")
+        else:
+            p = self.path
+        self._writer = open_writer(p, self.channel)
+        self.files.append(p)
+        self._file_t0 = None
+
+    def on_message_received(self, msg: can.Message) -> None:
+        assert self._writer is not None
+        ts = float(msg.timestamp or 0.0)
+        if self.rotating and self._file_t0 is not None:
+            if (self.rotate_s and ts - self._file_t0 >= self.rotate_s) or (
+                self.rotate_bytes and self._writer.file_size() >= self.rotate_bytes
+            ):
+                self._open_next()
+        if self._file_t0 is None:
+            self._file_t0 = ts
+        self._writer.on_message_received(msg)
+        self.frames += 1
+
+    def stop(self) -> None:
+        if self._writer is not None:
+            self._writer.stop()
+            self._writer = None
+
+    def __enter__(self) -> RotatingTraceWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def write_messages(path: str | Path, messages: Iterable[can.Message], channel: str = "vcan0") -> int:
+    """Write messages with python-can's writer for ``path``'s extension; returns the count."""
+    n = 0
+    w = open_writer(path, channel)
+    try:
+        for m in messages:
+            w.on_message_received(m)
+            n += 1
+    finally:
+        w.stop()
+    return n
