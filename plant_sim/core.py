@@ -52,6 +52,8 @@ from plant_sim.electrical import (
     alternator_torque,
     battery_ocv,
     battery_resistance,
+    bus_solve,
+    charge_resistance,
     interp,
     soc_rate,
 )
@@ -133,7 +135,9 @@ C_PHI = 10
 C_TIGN = 11  # ignition delay [ms] of the last injection
 C_PMAX = 12  # peak pressure of the current cycle [Pa]
 C_PMAX_LAST = 13  # peak pressure of the last completed cycle [Pa]
-N_CYL_COLS = 14
+C_SOFF = 14  # sin and cos of the cylinder's phase offset (constant; saves trig in rhs)
+C_COFF = 15
+N_CYL_COLS = 16
 
 # ----------------------------------------------------------------------------- outputs of rhs
 O_TAU_IND = 0
@@ -165,7 +169,7 @@ _PNAMES = (
     "QBAT RBAT RSOC RTC SOCMIN "
     "THC THFRAC THUA THRAD THOPEN THBAND "
     "TOOTHN TOOTHMISS TOOTH0 "
-    "PAMB HDEG HMAX MESHDELAY ISOL LOCKTOL"
+    "PAMB HDEG HMAX MESHDELAY ISOL LOCKTOL RCHG"
 ).split()
 N_P = len(_PNAMES)
 # index constants in _PNAMES order (checked below)
@@ -180,8 +184,8 @@ P_J1, P_JS, P_JESS, P_J2, P_RG, P_R1, P_R2, P_KB, P_CB, P_NCYL = range(10)
 (P_QBAT, P_RBAT, P_RSOC, P_RTC, P_SOCMIN) = range(75, 80)
 (P_THC, P_THFRAC, P_THUA, P_THRAD, P_THOPEN, P_THBAND) = range(80, 86)
 (P_TOOTHN, P_TOOTHMISS, P_TOOTH0) = range(86, 89)
-(P_PAMB, P_HDEG, P_HMAX, P_MESHDELAY, P_ISOL, P_LOCKTOL) = range(89, 95)
-assert N_P == 95
+(P_PAMB, P_HDEG, P_HMAX, P_MESHDELAY, P_ISOL, P_LOCKTOL, P_RCHG) = range(89, 96)
+assert N_P == 96
 for _i, _n in enumerate(_PNAMES):
     assert globals()["P_" + _n] == _i, _n
 
@@ -289,6 +293,7 @@ class CoreArrays:
             "MESHDELAY": g.engage_delay_s,
             "ISOL": g.solenoid_current_A,
             "LOCKTOL": g.lock_speed_tolerance_rad_s,
+            "RCHG": bat.charge_acceptance_factor,
         }
         p = np.zeros(N_P)
         for i, name in enumerate(_PNAMES):
@@ -308,8 +313,8 @@ class CoreArrays:
 @njit(cache=True)
 def cycle_position(theta: float, offset: float) -> float:
     """A cylinder's position in its own 720 deg cycle, in [-2 pi, 2 pi), 0 = its firing TDC."""
-    y = (theta - offset + TWO_PI) % FOUR_PI
-    return y - TWO_PI
+    y = theta - offset + TWO_PI
+    return y - FOUR_PI * math.floor(y / FOUR_PI) - TWO_PI
 
 
 @njit(cache=True)
@@ -361,22 +366,36 @@ def rhs(
     rec_w2 = 0.0
     q_in_total = 0.0
     mrec = p[P_MREC]
+    vd = vcl * (ccom - 1.0)
+    woschni_k = 129.8 * p[P_BORE] ** (-0.2)
+    pi_bore = math.pi * p[P_BORE]
+    hl = p[P_HL] > 0.5
+    s0 = math.sin(theta)
+    c0 = math.cos(theta)
     for c in range(ncyl):
-        ph = cycle_position(theta, offs[c])
-        lev = crank_lever(ph, lam)
-        dxdth = r * lev
-        d2x = piston_acceleration_factor(ph, r, lrod)
+        # fused crank-slider kinematics (the same formulas as plant_sim.engine): sin/cos of the
+        # cylinder's angle from those of cylinder 1 and the constant phase offset
+        sn = s0 * cyl[c, C_COFF] - c0 * cyl[c, C_SOFF]
+        cs = c0 * cyl[c, C_COFF] + s0 * cyl[c, C_SOFF]
+        q = lam * lam - sn * sn
+        sq = math.sqrt(q)
+        s2 = 2.0 * sn * cs
+        lev = sn + s2 / (2.0 * sq)  # lever of eq. (11), (14)
+        dxdth = r * lev  # dx_pis/dtheta, from eq. (16)
+        d2x = r * (cs + (cs * cs - sn * sn) / sq + s2 * sn * cs / (2.0 * q * sq))
         j_rec += mrec * dxdth * dxdth  # eq. (15): the theta-ddot part of the inertia force
         rec_w2 += mrec * dxdth * d2x * w * w  # eq. (15): the theta-dot^2 part
         if cyl[c, C_CLOSED] > 0.5:
             pc = x[X_P0 + c]
-            tau_ind += indicated_torque(pc, pamb, apis, r, lev)  # eq. (11)
+            tau_ind += (pc - pamb) * apis * dxdth  # eq. (11)
             if pc > pamb:
                 sum_pg += pc - pamb
-            v = cylinder_volume(ph, vcl, ccom, lam)  # eq. (13)
-            dv = cylinder_volume_derivative(ph, vcl, ccom, lam) * w
+            xpis = r * (1.0 - cs) + lrod - r * sq  # eq. (16)
+            v = vcl + apis * xpis  # eq. (13) (= Vcyl0 + Apis x_pis)
+            dv = apis * dxdth * w
             dq = 0.0
             if cyl[c, C_BURN] > 0.5:
+                ph = cycle_position(theta, offs[c])
                 xb = double_wiebe_rate(  # eq. (29)
                     ph,
                     cyl[c, C_KP],
@@ -392,17 +411,17 @@ def rhs(
                 qin = cyl[c, C_MF] * p[P_LHV] * p[P_ETAC] * xb * w  # eq. (28), per second
                 dq += qin
                 q_in_total += qin
-            if p[P_HL] > 0.5:
+            if hl:
                 tg = pc * v / (cyl[c, C_MTRAP] * p[P_RGAS])  # eq. (21)
-                up = mean_piston_speed(w, p[P_STROKE])  # eq. (35)
-                pmot = polytropic_pressure(cyl[c, C_PREF], cyl[c, C_VREF], v, gam)
-                vd = 0.5 * vcl * (ccom - 1.0) * 2.0
-                ug = woschni_gas_velocity(up, p[P_WC1], p[P_WC2], vd, cyl[c, C_TREF], cyl[c, C_PREF], cyl[c, C_VREF], pc, pmot)
-                hg = woschni_coefficient(p[P_BORE], pc * 1e-5, tg, ug)  # eq. (33)
-                ag = wall_area(piston_position(ph, r, lrod), p[P_BORE], vcl)
-                tw = t_cool + 273.15 + p[P_TWRISE]
-                dq -= ag * hg * (tg - tw)  # eq. (32), per second
-            dx[X_P0 + c] = pressure_rate(pc, v, dv, dq, gam)  # eq. (27)
+                up = p[P_STROKE] * abs(w) / math.pi  # eq. (35)
+                pmot = cyl[c, C_PREF] * (cyl[c, C_VREF] / v) ** gam  # P* from eq. (12)
+                ug = p[P_WC1] * up + p[P_WC2] * vd * cyl[c, C_TREF] / (cyl[c, C_PREF] * cyl[c, C_VREF]) * (pc - pmot)  # eq. (34)
+                if ug > 0.0:
+                    hg = woschni_k * (pc * 1e-5 * ug) ** 0.8 * tg ** (-0.546)  # eq. (33)
+                    ag = 2.0 * apis + pi_bore * (xpis + vcl / apis)
+                    tw = t_cool + 273.15 + p[P_TWRISE]
+                    dq -= ag * hg * (tg - tw)  # eq. (32), per second
+            dx[X_P0 + c] = -gam * pc / v * dv + (gam - 1.0) / v * dq  # eq. (27)
         else:
             dx[X_P0 + c] = 0.0
 
@@ -440,22 +459,25 @@ def rhs(
         i_amax = alternator_max_current(n_alt, t_amb, p[P_ARATED], p[P_ACUT], p[P_ANC], p[P_ADER], p[P_ATREF])
     ws = x[X_OMEGA_S]
     tau_ess = x[X_TAU_ESS]
-    p_ess = 0.0
-    if not battery_mode:
-        pm = tau_ess * ws
-        ploss = p[P_ERW] * (tau_ess / p[P_EKT]) ** 2
-        if pm + ploss >= 0.0:
-            p_ess = (pm + ploss) / p[P_EETA]
-        else:
-            p_ess = (pm + ploss) * p[P_EETA]
+    rch = charge_resistance(rb, soc, p[P_RCHG])
     v_bus = ocv - rb * i_fixed
     i_ess = 0.0
     i_alt = 0.0
     for _ in range(4):  # algebraic loop alternator regulator <-> ESS power draw; converges in 2-3
+        p_ess = 0.0
+        if not battery_mode:
+            # the inverter limits its DC current instantly; the torque lag acts below that limit
+            tau_ess = min(
+                x[X_TAU_ESS],
+                ess_torque_target(1e9, ws, v_bus, p[P_ETMAX], p[P_EPMAX], p[P_EILIM], p[P_EKT], p[P_ERW], p[P_EETA], 1e9),
+            )
+            pm = tau_ess * ws
+            ploss = p[P_ERW] * (tau_ess / p[P_EKT]) ** 2
+            p_ess = (pm + ploss) / p[P_EETA] if pm + ploss >= 0.0 else (pm + ploss) * p[P_EETA]
         i_ess = p_ess / max(v_bus, 1.0)
-        v0 = ocv - rb * (i_fixed + i_ess)
-        i_alt = alternator_current(v0, rb, i_amax, u[U_VREF], p[P_ABAND])
-        v_bus = v0 + rb * i_alt
+        v_bus, i_alt = bus_solve(ocv, rb, rch, i_fixed + i_ess, i_amax, u[U_VREF], p[P_ABAND])
+        if battery_mode:
+            break
     i_bat = i_fixed + i_ess - i_alt  # eq. (39), discharge positive
     dx[X_SOC] = soc_rate(i_bat, p[P_QBAT])  # eq. (40)
     if soc <= p[P_SOCMIN] and dx[X_SOC] < 0.0:
@@ -589,6 +611,8 @@ def init_cylinders(x: np.ndarray, u: np.ndarray, p: np.ndarray, offs: np.ndarray
     lam = p[P_LROD] / p[P_RCR]
     for c in range(offs.shape[0]):
         ph = cycle_position(x[X_THETA], offs[c])
+        cyl[c, C_SOFF] = math.sin(offs[c])
+        cyl[c, C_COFF] = math.cos(offs[c])
         cyl[c, C_PMAX_LAST] = p[P_PAMB]
         if p[P_IVC] <= ph <= p[P_EVO]:
             if running:
@@ -614,8 +638,12 @@ def handle_events(
     cyl: np.ndarray,
     out: np.ndarray,
     h: float,
-) -> None:
-    """Discrete mode changes between two sub-steps (state ``x_old`` -> ``x``, step ``h``)."""
+) -> bool:
+    """Discrete mode changes between two sub-steps (state ``x_old`` -> ``x``, step ``h``).
+
+    Returns True when a mode or a state changed, i.e. the derivatives must be re-evaluated.
+    """
+    changed = False
     th0 = x_old[X_THETA]
     th1 = x[X_THETA]
     ivc = p[P_IVC]
@@ -630,10 +658,13 @@ def handle_events(
         s_ivc = _crossed(th0, th1, off + ivc)
         if s_evo == 1 or s_ivc == -1:
             open_cylinder(c, x, p, cyl)
+            changed = True
         if s_ivc == 1:
             close_cylinder(c, ph, x, u, p, cyl, ivc)
+            changed = True
         elif s_evo == -1:  # rocked back through EVO: trapped at ambient there
             close_cylinder(c, ph, x, u, p, cyl, evo)
+            changed = True
         # start of injection: latch fuel, ignition delay (31) and premixed fraction (30)
         if _crossed(th0, th1, off + soi) == 1 and cyl[c, C_CLOSED] > 0.5 and u[U_INJ] > 0.5 and u[U_FUEL] > 0.0:
             mf = min(u[U_FUEL], p[P_MFMAX])
@@ -653,6 +684,7 @@ def handle_events(
             cyl[c, C_TH0D] = th0p + p[P_WOFF]
             cyl[c, C_KP] = watson_premixed_fraction(phi, tau_ms, p[P_WATA], p[P_WATB], p[P_WATC])
             x[X_FUEL] += mf
+            changed = True
 
     # --- gear: pinion meshing and over-running clutch, eq. (8)-(9)
     rg = p[P_RG]
@@ -662,23 +694,30 @@ def handle_events(
         if aux[A_PINION] == PINION_OUT:
             aux[A_PINION] = PINION_MESHING
             aux[A_MESH_TIMER] = 0.0
+            changed = True
         elif aux[A_PINION] == PINION_MESHING:
             aux[A_MESH_TIMER] += h
             if aux[A_MESH_TIMER] >= p[P_MESHDELAY]:
                 aux[A_PINION] = PINION_ENGAGED
                 aux[A_LOCKED] = 0.0
-    else:
+                changed = True
+    elif aux[A_PINION] != PINION_OUT:
         aux[A_PINION] = PINION_OUT
         aux[A_LOCKED] = 0.0
+        changed = True
     if aux[A_PINION] != PINION_ENGAGED or not battery_mode or u[U_SOLENOID] < 0.5:
-        if battery_mode:
+        if battery_mode and x[X_I_S] != 0.0:
             x[X_I_S] = 0.0  # main contact open
+            changed = True
     if aux[A_PINION] == PINION_ENGAGED:
         ws = x[X_OMEGA_S]
+        w_sat = p[P_SSAT] if battery_mode else p[P_ENMAX]  # omega_S_sat of eq. (9) for the fitted motor
         if aux[A_LOCKED] > 0.5:
-            if clutch_frees(out[O_TAU_CLUTCH], ws, p[P_SSAT]):
+            if clutch_frees(out[O_TAU_CLUTCH], ws, w_sat):
                 aux[A_LOCKED] = 0.0
-        elif clutch_locks(ws, x[X_OMEGA], rg, p[P_LOCKTOL], p[P_SSAT]):
+                changed = True
+        elif clutch_locks(ws, x[X_OMEGA], rg, p[P_LOCKTOL], w_sat):
+            changed = True
             j_e = p[P_J1] + _recip_inertia(x[X_THETA], p, offs)
             w_new = locking_speed(x[X_OMEGA], j_e, ws, js, rg)
             if aux[A_STUCK] > 0.5 and ws <= 0.0:
@@ -690,9 +729,11 @@ def handle_events(
     # --- engine stick / breakaway at rest
     if aux[A_STUCK] < 0.5:
         crossed_zero = (x_old[X_OMEGA] > 0.0 and x[X_OMEGA] <= 0.0) or (x_old[X_OMEGA] < 0.0 and x[X_OMEGA] >= 0.0)
-        if crossed_zero and abs(out[O_TAU_DRIVE]) <= out[O_TAU_STATIC]:
+        creeping = abs(x[X_OMEGA]) < 0.5 * p[P_FEPS]  # inside the regularisation band: would creep
+        if (crossed_zero or creeping) and abs(out[O_TAU_DRIVE]) <= out[O_TAU_STATIC]:
             aux[A_STUCK] = 1.0
             x[X_OMEGA] = 0.0
+            changed = True
             if aux[A_LOCKED] > 0.5:
                 x[X_OMEGA_S] = 0.0
 
@@ -718,6 +759,7 @@ def handle_events(
             aux[A_EDGE_T] = t_edge
             aux[A_EDGE_N] = n_edge
             aux[A_EDGES] += 1
+    return changed
 
 
 @njit(cache=True)
@@ -768,8 +810,9 @@ def advance(
     if nsub < 1:
         nsub = 1
     h = dt / nsub
+    # k1 of the first sub-step is the evaluation above; afterwards the evaluation at the end
+    # of a sub-step (needed for the events) is the next k1, unless an event changed the modes
     for _ in range(nsub):
-        rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
         if _check_breakaway(x, aux, out):
             rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
         for i in range(n):
@@ -785,8 +828,51 @@ def advance(
         for i in range(n):
             x[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         aux[A_T] += h
-        # outputs at the new state, then the mode changes they trigger
         rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
-        handle_events(x_old, x, u, p, offs, aux, cyl, out, h)
-    rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+        if handle_events(x_old, x, u, p, offs, aux, cyl, out, h):
+            rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
     aux[A_NSUB] = nsub
+
+
+@njit(cache=True)
+def sensor_vector(x: np.ndarray, aux: np.ndarray, out: np.ndarray, p: np.ndarray, timeout: float, z: np.ndarray, mean_mode: bool) -> np.ndarray:
+    """Sensor values as the bus sees them (before packing into SensorReadings).
+
+    ``[crank_angle_deg, engine_speed_rpm, starter_current_A, starter_speed_rpm,
+    battery_voltage_V, battery_current_A, alternator_current_A, coolant_temp_C,
+    fuel_used_g]``; ``z`` is this period's noise (already scaled by sigma).
+    Crank angle: the last real tooth edge of the 60-2 wheel (0-720 deg with cam
+    phase, NaN before the gap was seen); speed: tooth pitch over the last
+    tooth period, bounded by the time since the last edge (so it decays when the
+    engine stops) and 0 after ``timeout``.
+    """
+    r = np.empty(9)
+    rpm = 30.0 / math.pi
+    t = aux[A_T]
+    ntooth = int(p[P_TOOTHN])
+    nmiss = int(p[P_TOOTHMISS])
+    pitch_deg = 360.0 / ntooth
+    tooth0_deg = p[P_TOOTH0] * 180.0 / math.pi
+    if mean_mode:
+        r[0] = (x[X_THETA] * 180.0 / math.pi) % 720.0 if aux[A_SYNC] > 0.5 else np.nan
+        r[1] = max(abs(x[X_OMEGA]) * rpm + z[0], 0.0)
+    else:
+        r[0] = (tooth0_deg + aux[A_EDGE_N] * pitch_deg) % 720.0 if aux[A_SYNC] > 0.5 else np.nan
+        speed = 0.0
+        if aux[A_EDGES] >= 2:
+            since = t - aux[A_EDGE_T]
+            if since <= timeout:
+                dn = max(abs(aux[A_EDGE_N] - aux[A_PREV_N]), 1.0)
+                k = int(aux[A_EDGE_N]) % ntooth
+                dn_next = 1.0 + nmiss if k == ntooth - nmiss - 1 else 1.0  # 3 pitches across the gap
+                per_pitch = max((aux[A_EDGE_T] - aux[A_PREV_T]) / dn, since / dn_next, 1e-9)
+                speed = max(pitch_deg / 6.0 / per_pitch + z[0], 0.0)  # deg/s / 6 = rpm
+        r[1] = speed
+    r[2] = out[O_I_START] + z[1]
+    r[3] = x[X_OMEGA_S] * rpm + z[2]
+    r[4] = out[O_V_BAT] + z[3]
+    r[5] = out[O_I_BAT] + z[4]
+    r[6] = out[O_I_ALT] + z[5]
+    r[7] = x[X_T_COOL] + z[6]
+    r[8] = x[X_FUEL] * 1e3
+    return r

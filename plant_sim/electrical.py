@@ -12,6 +12,8 @@ __all__ = [
     "battery_ocv",
     "battery_resistance",
     "soc_rate",
+    "charge_resistance",
+    "bus_solve",
     "alternator_max_current",
     "alternator_current",
     "alternator_torque",
@@ -43,6 +45,31 @@ def battery_ocv(soc: float, soc_axis: np.ndarray, ocv_axis: np.ndarray) -> float
 def battery_resistance(soc: float, temp_C: float, r0: float, soc_factor: float, temp_coeff: float) -> float:
     """Internal resistance Rint(SoC, T), eq. (40) [ohm]; rises towards empty and below 25 degC."""
     return r0 * (1.0 + soc_factor * (1.0 - soc)) * (1.0 + temp_coeff * max(25.0 - temp_C, 0.0))
+
+
+@njit(cache=True)
+def charge_resistance(r_dis: float, soc: float, factor: float) -> float:
+    """Effective resistance while charging: charge acceptance falls towards full charge [ohm]."""
+    s = min(soc, 0.999)
+    return r_dis * (1.0 + factor * s / (1.0 - s))
+
+
+@njit(cache=True)
+def bus_solve(ocv: float, r_dis: float, r_chg: float, i_load: float, i_amax: float, v_ref: float, band: float) -> tuple[float, float]:
+    """Battery bus voltage and alternator current for a load current ``i_load`` (eq. (39)-(40) maps).
+
+    The battery resistance depends on the direction of its current (charging:
+    ``r_chg``); returns ``(v_bus, i_alt)``.
+    """
+    v0 = ocv - r_chg * i_load
+    i_alt = alternator_current(v0, r_chg, i_amax, v_ref, band)
+    if i_load - i_alt < 0.0:
+        return v0 + r_chg * i_alt, i_alt
+    v0 = ocv - r_dis * i_load
+    i_alt = alternator_current(v0, r_dis, i_amax, v_ref, band)
+    if i_load - i_alt < 0.0:  # boundary: battery current ~0, bus held at OCV
+        return ocv, i_load
+    return v0 + r_dis * i_alt, i_alt
 
 
 @njit(cache=True)

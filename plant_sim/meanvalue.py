@@ -94,7 +94,8 @@ from plant_sim.core import (
     friction_coefficients,
 )
 from plant_sim.electrical import (
-    alternator_current,
+    bus_solve,
+    charge_resistance,
     alternator_max_current,
     alternator_torque,
     battery_ocv,
@@ -208,9 +209,7 @@ def advance_mean(
             i_amax = 0.0
             if u[U_ALT_EN] > 0.5:
                 i_amax = alternator_max_current(n_alt, t_amb, p[P_ARATED], p[P_ACUT], p[P_ANC], p[P_ADER], p[P_ATREF])
-            v0 = ocv - rb * i_fixed
-            i_alt = alternator_current(v0, rb, i_amax, u[U_VREF], p[P_ABAND])
-            v_bus = v0 + rb * i_alt
+            v_bus, i_alt = bus_solve(ocv, rb, charge_resistance(rb, soc, p[core.P_RCHG]), i_fixed, i_amax, u[U_VREF], p[P_ABAND])
             i_bat = i_fixed - i_alt
             tau_a = alternator_torque(i_alt, v_bus, w2, interp(n_alt, eff_x, eff_y), p[P_ADRAG], smooth_sign(w2, p[P_FEPS]))
             wdot = (tau_ind - tau_fr - ratio * tau_a) / j_eff  # eq. (41), rigid belt

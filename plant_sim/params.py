@@ -221,6 +221,7 @@ class BatteryParams:
     internal_resistance_ohm: float = param(1e-4, 0.5)  # per battery, full charge, 25 degC
     resistance_soc_factor: float = param(0.0, 10.0)  # R = R0 * (1 + f*(1-SoC)) * ...
     resistance_temp_coeff_per_degC: float = param(0.0, 0.1)  # ... * (1 + c*(25 - T)) for T < 25
+    charge_acceptance_factor: float = param(0.0, 100.0)  # charging: R * (1 + f * SoC/(1 - SoC))
     min_soc: float = param(0.0, 0.5)  # SoC is clipped here (the model's lower validity limit)
 
     def validate(self) -> None:

@@ -208,6 +208,10 @@ class Plant:
                 params.sensors.coolant_temp_noise_C,
             ]
         )
+        # noise drawn in blocks from the seeded generator (one draw per period and signal)
+        self._noise = np.zeros((512, 7))
+        self._noise_i = self._noise.shape[0]
+        self._filled: tuple[ActuatorCommand, PlantInputs] | None = None
         self._last_cmd: ActuatorCommand = SAFE_COMMAND
         self._active: ActuatorCommand = SAFE_COMMAND
         self._misses = 0
@@ -298,7 +302,9 @@ class Plant:
             self._tripped = False
             self._last_cmd = cmd
             self._active = cmd
-        self._fill_inputs(self._active, inputs)
+        if self._filled is None or self._filled[0] is not self._active or self._filled[1] is not inputs:
+            self._fill_inputs(self._active, inputs)
+            self._filled = (self._active, inputs)
         self._inputs = inputs
         use_mean = self._choose_mean()
         if use_mean:
@@ -332,45 +338,28 @@ class Plant:
         return n > mv.enter_speed_rpm
 
     def _sensors(self) -> SensorReadings:
-        x, aux, out, sen = self._x, self._aux, self._out, self.params.sensors
-        t = float(aux[core.A_T])
-        z = self._rng.standard_normal(7) * self._noise_sigma
-        pitch_deg = 360.0 / sen.tooth_count
-        if self._resolution == "mean":
-            # no tooth timing in the mean-value model: the ECU-style reading is the true mean speed
-            angle = math.degrees(x[core.X_THETA]) % 720.0 if aux[core.A_SYNC] > 0.5 else math.nan
-            speed = max(abs(x[core.X_OMEGA]) * RPM + z[0], 0.0)
-        else:
-            if aux[core.A_SYNC] > 0.5:
-                angle = (sen.first_tooth_deg + aux[core.A_EDGE_N] * pitch_deg) % 720.0
-            else:
-                angle = math.nan
-            speed = 0.0
-            if aux[core.A_EDGES] >= 2:
-                since = t - aux[core.A_EDGE_T]
-                if since <= sen.speed_timeout_s:
-                    dn = max(abs(aux[core.A_EDGE_N] - aux[core.A_PREV_N]), 1.0)
-                    # pitches to the next real edge (3 across the 60-2 gap): time since the last
-                    # edge bounds the speed from above, so the reading decays when the engine stops
-                    k = int(aux[core.A_EDGE_N]) % sen.tooth_count
-                    dn_next = 1.0 + sen.missing_teeth if k == sen.tooth_count - sen.missing_teeth - 1 else 1.0
-                    per_pitch = max((aux[core.A_EDGE_T] - aux[core.A_PREV_T]) / dn, since / dn_next, 1e-9)
-                    speed = max(pitch_deg / 6.0 / per_pitch + z[0], 0.0)  # deg/s / 6 = rpm
-        ws = x[core.X_OMEGA_S]
+        if self._noise_i >= self._noise.shape[0]:
+            self._noise = self._rng.standard_normal(self._noise.shape) * self._noise_sigma
+            self._noise_i = 0
+        z = self._noise[self._noise_i]
+        self._noise_i += 1
+        v = core.sensor_vector(
+            self._x, self._aux, self._out, self._arr.p, self.params.sensors.speed_timeout_s, z, self._resolution == "mean"
+        ).tolist()
         return SensorReadings(
-            t_s=t,
-            crank_angle_deg=angle,
-            engine_speed_rpm=speed,
-            starter_current_A=float(out[core.O_I_START] + z[1]),
-            starter_speed_rpm=float(ws * RPM + z[2]),
-            solenoid_feedback=self._active.solenoid,
-            pinion_engaged=bool(aux[core.A_PINION] == PINION_ENGAGED),
-            battery_voltage_V=float(out[core.O_V_BAT] + z[3]),
-            battery_current_A=float(out[core.O_I_BAT] + z[4]),
-            alternator_current_A=float(out[core.O_I_ALT] + z[5]),
-            coolant_temp_C=float(x[core.X_T_COOL] + z[6]),
-            fuel_used_g=float(x[core.X_FUEL] * 1e3),
-            watchdog_tripped=self._tripped,
+            float(self._aux[core.A_T]),
+            v[0],
+            v[1],
+            v[2],
+            v[3],
+            self._active.solenoid,
+            bool(self._aux[core.A_PINION] == PINION_ENGAGED),
+            v[4],
+            v[5],
+            v[6],
+            v[7],
+            v[8],
+            self._tripped,
         )
 
     def true_state(self) -> TrueState:
