@@ -132,14 +132,8 @@ class Scenario:
     initial: InitialConditions
     machine: MachineHydraulics
     segments: tuple[Segment, ...]
-
-    @property
-    def duration_s(self) -> float:
-        return self.segments[-1].end_s if self.segments else 0.0
-
-    @property
-    def starts(self) -> tuple[float, ...]:
-        return tuple(s.start_s for s in self.segments)
+    segment_starts_s: tuple[float, ...]
+    duration_s: float
 
 
 @dataclass(frozen=True)
@@ -283,6 +277,8 @@ def load_scenario(path: str | Path) -> Scenario:
         initial=initial,
         machine=machine,
         segments=tuple(segments),
+        segment_starts_s=tuple(s.start_s for s in segments),
+        duration_s=t,
     )
 
 
@@ -383,7 +379,7 @@ def operator_at(scenario: Scenario, t_s: float, engine_ready: bool = True) -> Op
     if t_s >= scenario.duration_s:
         last = segs[-1]
         return _state(scenario, t_s, "idle", 1, (0.0,) * 6, True, True, 0.0, last.ambient_temp_C, False)
-    i = max(0, bisect.bisect_right(scenario.starts, t_s) - 1)
+    i = max(0, bisect.bisect_right(scenario.segment_starts_s, t_s) - 1)
     seg = segs[i]
     tau = max(0.0, t_s - seg.start_s)
     kind = seg.kind
