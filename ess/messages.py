@@ -139,10 +139,22 @@ class SignalDef:
     choices: Mapping[int, str] | None
     unit: str
     comment: str
+    # derived (filled by __post_init__): raw mask and range, accepted physical range
+    mask: int = 0
+    raw_lo: int = 0
+    raw_hi: int = 0
+    enc_lo: float = 0.0
+    enc_hi: float = 0.0
 
-    @property
-    def mask(self) -> int:
-        return (1 << self.length) - 1
+    def __post_init__(self) -> None:
+        mask = (1 << self.length) - 1
+        object.__setattr__(self, "mask", mask)
+        lo, hi = (-(1 << (self.length - 1)), (1 << (self.length - 1)) - 1) if self.signed else (0, mask)
+        object.__setattr__(self, "raw_lo", lo)
+        object.__setattr__(self, "raw_hi", hi)
+        # half an LSB of tolerance: the range ends are often not on the raw grid
+        object.__setattr__(self, "enc_lo", self.minimum - 0.5 * self.scale)
+        object.__setattr__(self, "enc_hi", self.maximum + 0.5 * self.scale)
 
 
 @dataclass(frozen=True)
@@ -220,6 +232,35 @@ class MessageCodec:
             for s in md.signals:
                 used |= s.mask << s.start
             self._fill[md.name] = ((1 << (8 * md.dlc)) - 1) & ~used
+        # encode plans: (name, start, mask, kind 0 value / 1 crc / 2 counter, SignalDef)
+        self._enc: dict[str, tuple[MessageDef, tuple[tuple[str, int, int, int, SignalDef], ...]]] = {}
+        for md in self.by_name.values():
+            plan = []
+            for sd in md.signals:
+                kind = 0
+                if md.protected and sd.name == CRC_SIGNAL:
+                    kind = 1
+                elif md.protected and sd.name == COUNTER_SIGNAL:
+                    kind = 2
+                plan.append((sd.name, sd.start, sd.mask, kind, sd))
+            self._enc[md.name] = (md, tuple(plan))
+        # decode plans: (name, start, mask, sign bit or 0, scale, offset, as int, may be "not available")
+        self._dec: dict[str, tuple[tuple[str, int, int, int, float, float, bool, bool], ...]] = {
+            md.name: tuple(
+                (
+                    sd.name,
+                    sd.start,
+                    sd.mask,
+                    (1 << (sd.length - 1)) if sd.signed else 0,
+                    sd.scale,
+                    sd.offset,
+                    sd.is_int,
+                    sd.length >= 2,
+                )
+                for sd in md.signals
+            )
+            for md in self.by_name.values()
+        }
 
     # ------------------------------------------------------------------ encode
     def encode(self, name: str, values: Mapping[str, Any], counter: int | None = None) -> bytes:
@@ -236,30 +277,31 @@ class MessageCodec:
             Unknown message or signal, missing signal, or a value outside the
             DBC's [min, max] - values are never clamped.
         """
-        md = self.by_name.get(name)
-        if md is None:
+        plan = self._enc.get(name)
+        if plan is None:
             raise EncodeError(f"unknown message {name!r}")
+        md, sigs = plan
         word = self._fill[name]
-        given = set(values)
-        for s in md.signals:
-            if s.name == CRC_SIGNAL and md.protected:
+        n_given = 0
+        for sname, start, mask, kind, s in sigs:
+            if kind == 1:  # Crc: computed below
                 continue
-            if s.name == COUNTER_SIGNAL and md.protected:
+            if kind == 2:  # Counter
                 if counter is None:
                     raise EncodeError(f"{name}: counter required for a protected message")
                 raw = counter & 0xF
-            elif s.name in values:
-                raw = self._to_raw(md, s, values[s.name])
-                given.discard(s.name)
+            elif sname in values:
+                raw = self._to_raw(md, s, values[sname])
+                n_given += 1
             elif md.protected:
-                raise EncodeError(f"{name}: missing signal {s.name}")
+                raise EncodeError(f"{name}: missing signal {sname}")
             else:
-                raw = s.mask  # not available
-            word |= (raw & s.mask) << s.start
-        given.discard(CRC_SIGNAL)
-        given.discard(COUNTER_SIGNAL)
-        if given:
-            raise EncodeError(f"{name}: unknown signal(s) {', '.join(sorted(given))}")
+                raw = mask  # not available
+            word |= (raw & mask) << start
+        if n_given != len(values):
+            extra = set(values) - {t[0] for t in sigs if t[3] == 0} - {CRC_SIGNAL, COUNTER_SIGNAL}
+            if extra:
+                raise EncodeError(f"{name}: unknown signal(s) {', '.join(sorted(extra))}")
         data = bytearray(word.to_bytes(md.dlc, "little"))
         if md.protected:
             data[0] = _frame_crc(md.frame_id, data)
@@ -278,12 +320,11 @@ class MessageCodec:
             v = float(value)
         except (TypeError, ValueError):
             raise EncodeError(f"{md.name}.{s.name}: {value!r} is not a number") from None
-        if not (v == v) or v < s.minimum - 0.5 * s.scale or v > s.maximum + 0.5 * s.scale:
+        if not (s.enc_lo <= v <= s.enc_hi):  # also False for NaN
             raise EncodeError(f"{md.name}.{s.name}: {value!r} outside [{s.minimum}, {s.maximum}] {s.unit}".rstrip())
         raw = round((v - s.offset) / s.scale)
-        lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.signed else (0, s.mask)
-        raw = min(max(raw, lo), hi)  # only the half-LSB rounding margin can land here
-        return raw
+        # only the half-LSB rounding margin can land outside the raw range
+        return s.raw_lo if raw < s.raw_lo else s.raw_hi if raw > s.raw_hi else raw
 
     # ------------------------------------------------------------------ decode
     def decode_raw(self, md: MessageDef, data: bytes | bytearray) -> dict[str, float | int | None]:
@@ -295,17 +336,15 @@ class MessageCodec:
         word = int.from_bytes(data[: md.dlc], "little")
         out: dict[str, float | int | None] = {}
         na_ok = not md.protected
-        for s in md.signals:
-            raw = (word >> s.start) & s.mask
-            if na_ok and s.length >= 2 and raw == s.mask:
-                out[s.name] = None
+        for sname, start, mask, signed_bit, scale, offset, as_int, na in self._dec[md.name]:
+            raw = (word >> start) & mask
+            if na and na_ok and raw == mask:
+                out[sname] = None
                 continue
-            if s.signed and raw >> (s.length - 1):
-                raw -= 1 << s.length
-            if s.is_int:
-                out[s.name] = int(raw * s.scale + s.offset)
-            else:
-                out[s.name] = raw * s.scale + s.offset
+            if signed_bit and raw & signed_bit:
+                raw -= signed_bit << 1
+            v = raw * scale + offset
+            out[sname] = int(v) if as_int else v
         return out
 
     def implausible_signal(self, md: MessageDef, values: Mapping[str, float | int]) -> str | None:
@@ -314,9 +353,7 @@ class MessageCodec:
             v = values[s.name]
             if v is None:  # J1939 not available
                 continue
-            # half an LSB of tolerance: the range ends are often not on the raw grid
-            tol = 0.5 * s.scale
-            if v < s.minimum - tol or v > s.maximum + tol:
+            if not (s.enc_lo <= v <= s.enc_hi):
                 return s.name
         return None
 

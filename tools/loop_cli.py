@@ -1,0 +1,138 @@
+"""``ess start`` (one engine start, or the start-method comparison) on the in-process closed loop."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ess.errors import UserError
+
+log = logging.getLogger(__name__)
+
+METHODS = ("traditional", "proposed", "inverse-only", "pi-only")
+
+
+def write_series_csv(path: Path, series: dict[str, np.ndarray]) -> None:
+    """One column per signal, one row per recorded control step."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    keys = list(series)
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(keys)
+        cols = [series[k] for k in keys]
+        for row in zip(*cols):
+            w.writerow([f"{v:.6g}" for v in row])
+
+
+def run_start(
+    method: str,
+    *,
+    duration_s: float = 4.0,
+    coolant_C: float = 25.0,
+    soc: float = 0.85,
+    seed: int = 0,
+    plant_config: tuple[str, ...] = (),
+    plant_overrides: dict[str, Any] | None = None,
+    controllers: tuple[str, ...] = (),
+    trace: Any = None,
+    frame_loss: float = 0.0,
+) -> dict[str, np.ndarray]:
+    """One key start from rest with ``method``; returns the recorded series."""
+    from plant_sim.params import load_plant_params
+    from plant_sim.plant import InitialConditions
+    from tools.closed_loop import build, key_start_operator, run_closed_loop
+
+    params = load_plant_params(*plant_config, overrides=plant_overrides)
+    pn, sup = build(
+        key_start_operator(ambient_temp_C=coolant_C),
+        plant_params=params,
+        initial=InitialConditions(coolant_temp_C=coolant_C, ambient_temp_C=coolant_C, soc=soc),
+        seed=seed,
+        method=method,
+        controllers=controllers,
+        resolution="crank",  # the whole start is a transient: crank-angle model throughout
+    )
+    res = run_closed_loop(pn, sup, duration_s, trace=trace, frame_loss=frame_loss, seed=seed)
+    log.info("start %s: %s", method, res.summary())
+    return res.series
+
+
+def to_start_series(series: dict[str, np.ndarray]) -> Any:
+    """The closed-loop record as :class:`tools.start_metrics.StartSeries` (request = key to START)."""
+    from tools.start_metrics import StartSeries
+
+    key = series["key"]
+    idx = np.flatnonzero(key >= 2)
+    t_req = float(series["t_s"][idx[0]]) if idx.size else float(series["t_s"][0])
+    return StartSeries(
+        t_s=series["t_s"],
+        engine_speed_rpm=series["engine_speed_rpm"],
+        starter_torque_Nm=series["starter_torque_Nm"],
+        starter_current_A=series["starter_current_A"],
+        battery_voltage_V=series["battery_voltage_V"],
+        fuel_mg_per_stroke=series["fuel_cmd_mg"],
+        t_request_s=t_req,
+    )
+
+
+def _metrics(series: dict[str, np.ndarray]) -> dict[str, Any]:
+    from dataclasses import asdict
+
+    from tools.start_metrics import compute_metrics
+
+    return asdict(compute_metrics(to_start_series(series)))
+
+
+def _cmd_start(args: argparse.Namespace) -> int:
+    check_range("duration_s", args.duration_s, 0.1, 60.0)
+    check_range("coolant_C", args.coolant_C, -30.0, 110.0)
+    check_range("soc", args.soc, 0.05, 1.0)
+    out = Path(args.out)
+    methods = METHODS if args.compare else (args.method,)
+    runs: dict[str, dict[str, np.ndarray]] = {}
+    for m in methods:
+        runs[m] = run_start(
+            m, duration_s=args.duration_s, coolant_C=args.coolant_C, soc=args.soc, seed=args.seed, plant_config=tuple(args.plant_config or ())
+        )
+        write_series_csv(out / f"start_{m}.csv", runs[m])
+    if args.compare:
+        from tools import start_compare
+
+        files = start_compare.write_comparison(runs, out)
+        for f in files:
+            print(f)
+    else:
+        met = _metrics(runs[args.method])
+        (out / f"start_{args.method}.json").write_text(json.dumps(met, indent=2, default=float) + "\n")
+        from tools import start_compare
+
+        start_compare.plot_starts({args.method: runs[args.method]}, out / f"start_{args.method}.png")
+        print(json.dumps(met, indent=2, default=float))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("start", help="engine start on the in-process closed loop (plant + supervisor over the DBC)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--method", choices=METHODS, default="proposed", help="start method (default proposed)")
+    g.add_argument("--compare", action="store_true", help="run all four methods and write the comparison table and figure")
+    p.add_argument("--duration-s", type=float, default=4.0, help="simulated time per start (default 4 s)")
+    p.add_argument("--coolant-C", type=float, default=25.0, help="engine and ambient temperature (default 25 degC, as the paper's tests)")
+    p.add_argument("--soc", type=float, default=0.85, help="initial battery state of charge (default 0.85)")
+    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    p.add_argument("--plant-config", nargs="*", help="plant TOML files merged over config/plant.toml (e.g. a true-machine file)")
+    p.add_argument("--out", default="out/start", help="output directory (default out/start)")
+    p.set_defaults(func=_cmd_start)
+
+
+def check_range(name: str, value: float, lo: float, hi: float) -> float:
+    if not (lo <= value <= hi) or math.isnan(value):
+        raise UserError(f"--{name.replace('_', '-')} = {value} outside [{lo}, {hi}]")
+    return value
