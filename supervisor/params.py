@@ -163,6 +163,7 @@ class InjectionPID:
     ki_mg_per_rpm_s: float = param(0.0, 100.0)
     kd_mg_s_per_rpm: float = param(0.0, 1.0)
     derivative_filter_s: float = param(0.0, 1.0, doc="first-order filter on the derivative-on-measurement term")
+    speed_filter_s: float = param(0.0, 1.0, doc="first-order filter on the measured speed (firing ripple)")
     fuel_min_mg_per_stroke: float = param(0.0, 200.0)
     fuel_max_mg_per_stroke: float = param(0.0, 200.0)
     integral_limit_mg: float = param(0.0, 200.0, doc="clamp of the integral term alone")

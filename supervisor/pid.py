@@ -7,6 +7,8 @@ the difference of successive timestamps.
 
 Design choices (each one a place where a real ECU differs from the textbook):
 
+* the measured speed is low-passed (``speed_filter_s``) against the firing
+  ripple before any term sees it (see the comment in :meth:`InjectionPid.update`);
 * derivative on measurement (``-KD dn/dt`` instead of ``KD de/dt``) so a step in
   the commanded speed does not kick the fuel, filtered first order with time
   constant ``derivative_filter_s`` against the compression ripple;
@@ -96,13 +98,26 @@ class InjectionPid:
         self._t_last: float | None = None
         self._speed_last: float | None = None
         self._d_filt = 0.0
+        self._n_filt: float | None = None
         self.last: PidOutput | None = None
 
-    def update(self, speed_cmd_rpm: float, speed_rpm: float, demand: float, t_s: float) -> PidOutput:
-        """One governor step at time ``t_s`` (seconds, from the measurement)."""
+    def update(self, speed_cmd_rpm: float, speed_rpm: float, demand: float, t_s: float, ff_scale: float = 1.0) -> PidOutput:
+        """One governor step at time ``t_s`` (seconds, from the measurement).
+
+        ``ff_scale`` (0-1) scales the mf0 feed-forward, used by the start
+        manager to fade combustion in while the starter fades out.
+        """
         g = self.gains
-        e = speed_cmd_rpm - speed_rpm
         dt = 0.0 if self._t_last is None else t_s - self._t_last
+        # Firing-ripple filter on the measured speed: injection samples the fuel
+        # command once per stroke, phase-locked to the firing pulses, so ripple
+        # left in P and D would alias into a fuel bias.
+        if self._n_filt is None or dt > g.dt_max_s or not math.isfinite(dt):
+            self._n_filt = speed_rpm
+        elif dt > 0.0:
+            self._n_filt += dt / (g.speed_filter_s + dt) * (speed_rpm - self._n_filt)
+        speed_rpm = self._n_filt
+        e = speed_cmd_rpm - speed_rpm
         fresh = self._t_last is None or dt > g.dt_max_s or not math.isfinite(dt)
         if fresh and self._t_last is not None:
             log.debug("PID: measurement gap %.3f s > dt_max_s, derivative restarted", dt)
@@ -116,7 +131,7 @@ class InjectionPid:
                 a = dt / (g.derivative_filter_s + dt) if g.derivative_filter_s > 0 else 1.0
                 self._d_filt += a * (raw - self._d_filt)
 
-        ff = self.mf0(speed_rpm, demand)
+        ff = self.mf0(speed_rpm, demand) * min(max(ff_scale, 0.0), 1.0)
         p = g.kp_mg_per_rpm * e
         lo, hi = g.fuel_min_mg_per_stroke, g.fuel_max_mg_per_stroke
         # Conditional integration: take the candidate integral only if it does not

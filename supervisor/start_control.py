@@ -478,9 +478,11 @@ class StartManager:
         solenoid released above ``starter_disengage_rpm``.
         ``proposed``: ESS motor in torque mode, inverse model (eq. (42)) +
         adaptive PI (eq. (43)-(50)) tracking the speed profile with injection
-        cut; in the band for ``band_hold_s`` -> handover (injection + PID on,
-        starter torque limit ramped to zero over ``handover_ramp_s``, speed loop
-        still active so combustion takes the load without a bump) -> starter off.
+        cut; in the band for ``band_hold_s`` -> handover (injection + PID on;
+        over ``handover_ramp_s`` the starter torque limit falls linearly to zero
+        while the PID's mf0 feed-forward rises from zero, and the starter's
+        speed loop stays closed, so combustion takes the load without a speed
+        bump) -> starter off.
         ``inverse-only``: feed-forward alone. ``pi-only``: the adaptive PI alone
         (no feed-forward).
 
@@ -625,8 +627,8 @@ class StartManager:
             self.record.t_stable_s = t - self._band_time
             log.info("start (%s) complete: stable idle from t=%.3f s", self.method, self.record.t_stable_s)
 
-    def _fuel(self, meas: EngineMeasurement, t: float) -> float:
-        return self.pid.update(self.speed_cmd_rpm, meas.engine_speed_rpm, meas.load_demand, t).fuel_mg_per_stroke
+    def _fuel(self, meas: EngineMeasurement, t: float, ff_scale: float = 1.0) -> float:
+        return self.pid.update(self.speed_cmd_rpm, meas.engine_speed_rpm, meas.load_demand, t, ff_scale).fuel_mg_per_stroke
 
     def _running(self, meas: EngineMeasurement, t: float) -> EngineCommand:
         if meas.engine_speed_rpm < 0.5 * self.p.speeds.low_idle_rpm and t - self._t_running > 0.5:
@@ -701,7 +703,8 @@ class StartManager:
         w_des_now, _ = self._profile(self._tau_profile)
         lag = (w_des_now - w_est) / _RPM
         hold = self.p.profile.hold_error_rpm
-        rate = min(max(2.0 - lag / hold, 0.0), 1.0)
+        # (feed-forward alone has nothing to catch up with, so its profile never waits)
+        rate = min(max(2.0 - lag / hold, 0.0), 1.0) if self.method != "inverse-only" else 1.0
         self._tau_profile += rate * dt
         w_des, a_des = self._profile(self._tau_profile)
         a_des *= rate
@@ -740,7 +743,8 @@ class StartManager:
             self.pi.record_applied(cmd)
         self._last_cmd_Nm = cmd
         inject = self.phase == "handover"
-        fuel = self._fuel(meas, t) if inject else 0.0
+        # Complementary fade: the mf0 feed-forward rises as the starter's torque limit falls.
+        fuel = self._fuel(meas, t, ff_scale=1.0 - ramp) if inject else 0.0
         self.telemetry = StartTelemetry(
             t,
             self.phase,
