@@ -118,7 +118,8 @@ A_SYNC = 9  # 1 once the gap has been seen
 A_EDGES = 10  # number of real edges seen
 A_NSUB = 11  # sub-steps in the last control period
 A_RES = 12  # 0 crank-angle model, 1 mean-value model
-N_AUX = 13
+A_MESH_T = 13  # instant the pinion last meshed [s]
+N_AUX = 14
 
 # per-cylinder mode table
 C_CLOSED = 0
@@ -700,6 +701,7 @@ def handle_events(
             if aux[A_MESH_TIMER] >= p[P_MESHDELAY]:
                 aux[A_PINION] = PINION_ENGAGED
                 aux[A_LOCKED] = 0.0
+                aux[A_MESH_T] = aux[A_T]
                 changed = True
     elif aux[A_PINION] != PINION_OUT:
         aux[A_PINION] = PINION_OUT
@@ -720,8 +722,11 @@ def handle_events(
             changed = True
             j_e = p[P_J1] + _recip_inertia(x[X_THETA], p, offs)
             w_new = locking_speed(x[X_OMEGA], j_e, ws, js, rg)
-            if aux[A_STUCK] > 0.5 and ws <= 0.0:
-                w_new = 0.0
+            if aux[A_STUCK] > 0.5:
+                if ws > p[P_LOCKTOL]:
+                    aux[A_STUCK] = 0.0  # the meshing impulse of a spinning pinion breaks static friction
+                else:
+                    w_new = 0.0
             x[X_OMEGA] = w_new
             x[X_OMEGA_S] = rg * w_new
             aux[A_LOCKED] = 1.0

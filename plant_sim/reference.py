@@ -1,0 +1,274 @@
+"""Tight-tolerance ``scipy.integrate.solve_ivp`` reference of the crank-angle model.
+
+Same equations as the fixed-step core (it calls :func:`plant_sim.core.rhs`),
+integrated with an adaptive high-order method (DOP853, rtol 1e-9) and with the
+mode changes located by root finding instead of at sub-step ends:
+
+* IVC / EVO / start of injection of every cylinder (angle events),
+* over-running clutch freeing (clutch torque = 0) and locking (omega_S = RG*omega_E),
+* engine sticking (omega = 0 with the driving torque under the breakaway torque)
+  and breaking away.
+
+The discrete schedule that is not a continuous-state event is replayed from a
+fixed-step run: the actuator commands per control period and the instant the
+pinion meshed (:class:`RecordedRun`).  Used by the convergence test and the
+benchmark's speed-up figure.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from plant_sim import core
+from plant_sim.drivetrain import PINION_ENGAGED, PINION_OUT, locking_speed
+from plant_sim.params import PlantParams
+from plant_sim.plant import ActuatorCommand, InitialConditions, Plant, PlantInputs
+
+__all__ = ["RecordedRun", "record_run", "solve_reference"]
+
+
+@dataclass
+class RecordedRun:
+    """A fixed-step run: commands per period, pinion mesh instants and the true speed at period ends."""
+
+    dt_s: float
+    commands: list[ActuatorCommand]
+    inputs: PlantInputs
+    initial: InitialConditions
+    mesh_times_s: list[float]
+    t_s: np.ndarray
+    speed_rpm: np.ndarray
+
+
+def record_run(plant: Plant, commands: list[ActuatorCommand], inputs: PlantInputs, dt_s: float, initial: InitialConditions) -> RecordedRun:
+    """Run ``plant`` through ``commands`` and record what the reference must replay."""
+    t = []
+    n = []
+    mesh = []
+    engaged = False
+    for cmd in commands:
+        plant.step(cmd, inputs, dt_s)
+        ts = plant.true_state()
+        if ts.pinion_engaged and not engaged:
+            mesh.append(float(plant._aux[core.A_MESH_T]))
+        engaged = ts.pinion_engaged
+        t.append(ts.t_s)
+        n.append(ts.engine_speed_rpm)
+    return RecordedRun(dt_s, commands, inputs, initial, mesh, np.array(t), np.array(n))
+
+
+class _Model:
+    def __init__(self, params: PlantParams, initial: InitialConditions) -> None:
+        self.plant = Plant(params, seed=0, initial=initial)
+        self.arr = self.plant._arrays()
+        self.x = self.plant._x
+        self.aux = self.plant._aux
+        self.cyl = self.plant._cyl
+        self.u = self.plant._u
+        self.out = np.zeros(core.N_OUT)
+        self.dx = np.zeros_like(self.x)
+        self.p = self.arr[0]
+        self.offs = self.arr[1]
+
+    def f(self, t: float, y: np.ndarray) -> np.ndarray:
+        dx = np.empty_like(y)
+        core.rhs(y, self.u, *self.arr, self.aux, self.cyl, dx, self.out)
+        return dx
+
+    def outputs(self, y: np.ndarray) -> np.ndarray:
+        core.rhs(y, self.u, *self.arr, self.aux, self.cyl, self.dx, self.out)
+        return self.out
+
+
+def _atol(n: int) -> np.ndarray:
+    a = np.full(n, 1e-9)
+    a[core.X_BELT] = 1e-13
+    a[core.X_I_S] = 1e-7
+    a[core.X_SOC] = 1e-13
+    a[core.X_FUEL] = 1e-15
+    a[core.X_E_START] = 1e-5
+    a[core.X_P0 :] = 1e-3
+    return a
+
+
+def solve_reference(params: PlantParams, run: RecordedRun, rtol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """Integrate the recorded run with solve_ivp; returns (t_s, engine speed rpm) at the period ends."""
+    m = _Model(params, run.initial)
+    p, offs, cyl, aux, u = m.p, m.offs, m.cyl, m.aux, m.u
+    ncyl = offs.shape[0]
+    y = m.x.copy()
+    atol = _atol(y.shape[0])
+    dt = run.dt_s
+    t = 0.0
+    mesh_queue = list(run.mesh_times_s)
+    t_out = []
+    n_out = []
+    rg = p[core.P_RG]
+    angles = [(c, kind, off + ang) for c, off in enumerate(offs) for kind, ang in (("ivc", p[core.P_IVC]), ("evo", p[core.P_EVO]), ("soi", p[core.P_SOI]))]
+
+    def angle_event(ref: float):
+        def g(_t: float, yy: np.ndarray) -> float:
+            return math.sin((yy[core.X_THETA] - ref) / 4.0)
+
+        g.terminal = True  # type: ignore[attr-defined]
+        return g
+
+    for cmd in run.commands:
+        m.plant._fill_inputs(cmd, run.inputs)
+        # solenoid: pinion state as the fixed-step run had it, mesh at the recorded instant
+        if u[core.U_SOLENOID] < 0.5:
+            aux[core.A_PINION] = PINION_OUT
+            aux[core.A_LOCKED] = 0.0
+            if u[core.U_MODE] < 0.5:
+                y[core.X_I_S] = 0.0
+        elif aux[core.A_PINION] == PINION_OUT:
+            aux[core.A_PINION] = 1
+        t_end = t + dt
+        guard = 0
+        while t < t_end - 1e-12:
+            guard += 1
+            if guard > 10000:
+                raise RuntimeError("reference: too many events in one period")
+            seg_end = t_end
+            if aux[core.A_PINION] == 1 and mesh_queue and mesh_queue[0] <= t_end + 1e-12:
+                seg_end = max(min(seg_end, mesh_queue[0]), t)
+            evs = []
+            kinds = []
+            for c, kind, ref in angles:
+                evs.append(angle_event(ref))
+                kinds.append(("angle", c, kind))
+            out = m.outputs(y)
+            stuck = aux[core.A_STUCK] > 0.5
+            if stuck:
+                if abs(out[core.O_TAU_DRIVE]) > out[core.O_TAU_STATIC]:
+                    aux[core.A_STUCK] = 0.0
+                    continue
+
+                def g_break(_t: float, yy: np.ndarray) -> float:
+                    o = m.outputs(yy)
+                    return abs(o[core.O_TAU_DRIVE]) - o[core.O_TAU_STATIC]
+
+                g_break.terminal = True  # type: ignore[attr-defined]
+                g_break.direction = 1  # type: ignore[attr-defined]
+                evs.append(g_break)
+                kinds.append(("break", 0, ""))
+            else:
+
+                def g_stop(_t: float, yy: np.ndarray) -> float:
+                    return yy[core.X_OMEGA]
+
+                g_stop.terminal = True  # type: ignore[attr-defined]
+                evs.append(g_stop)
+                kinds.append(("stop", 0, ""))
+            if aux[core.A_PINION] == PINION_ENGAGED:
+                if aux[core.A_LOCKED] > 0.5:
+
+                    def g_free(_t: float, yy: np.ndarray) -> float:
+                        return m.outputs(yy)[core.O_TAU_CLUTCH]
+
+                    g_free.terminal = True  # type: ignore[attr-defined]
+                    g_free.direction = -1  # type: ignore[attr-defined]
+                    evs.append(g_free)
+                    kinds.append(("free", 0, ""))
+                else:
+
+                    def g_lock(_t: float, yy: np.ndarray) -> float:
+                        return yy[core.X_OMEGA_S] - rg * yy[core.X_OMEGA] + p[core.P_LOCKTOL]
+
+                    g_lock.terminal = True  # type: ignore[attr-defined]
+                    g_lock.direction = 1  # type: ignore[attr-defined]
+                    evs.append(g_lock)
+                    kinds.append(("lock", 0, ""))
+            if seg_end - t < 1e-12:
+                sol_t, sol_y, hit = t, y, None
+            else:
+                sol = solve_ivp(m.f, (t, seg_end), y, method="DOP853", rtol=rtol, atol=atol, events=evs)
+                sol_t = float(sol.t[-1])
+                sol_y = sol.y[:, -1].copy()
+                hit = None
+                if sol.status == 1:
+                    for i, te in enumerate(sol.t_events):
+                        if len(te) and abs(te[-1] - sol_t) < 1e-12:
+                            hit = kinds[i]
+                            break
+            y_prev = y
+            y = sol_y
+            t = sol_t
+            if hit is None:
+                if aux[core.A_PINION] == 1 and mesh_queue and abs(t - mesh_queue[0]) < 1e-12:
+                    mesh_queue.pop(0)
+                    aux[core.A_PINION] = PINION_ENGAGED
+                    aux[core.A_LOCKED] = 0.0
+                    ws = y[core.X_OMEGA_S]
+                    if ws >= rg * y[core.X_OMEGA] - p[core.P_LOCKTOL]:
+                        j_e = p[core.P_J1] + core._recip_inertia(y[core.X_THETA], p, offs)
+                        js = p[core.P_JS] if u[core.U_MODE] < 0.5 else p[core.P_JESS]
+                        w_new = locking_speed(y[core.X_OMEGA], j_e, ws, js, rg)
+                        if aux[core.A_STUCK] > 0.5:
+                            if ws > p[core.P_LOCKTOL]:
+                                aux[core.A_STUCK] = 0.0
+                            else:
+                                w_new = 0.0
+                        y[core.X_OMEGA] = w_new
+                        y[core.X_OMEGA_S] = rg * w_new
+                        aux[core.A_LOCKED] = 1.0
+                continue
+            what, c, kind = hit
+            if what == "angle":
+                ph = core.cycle_position(y[core.X_THETA], offs[c])
+                forward = y[core.X_OMEGA] >= 0.0
+                if kind == "ivc":
+                    if forward:
+                        core.close_cylinder(c, p[core.P_IVC], y, u, p, cyl, p[core.P_IVC])
+                    else:
+                        core.open_cylinder(c, y, p, cyl)
+                elif kind == "evo":
+                    if forward:
+                        core.open_cylinder(c, y, p, cyl)
+                    else:
+                        core.close_cylinder(c, p[core.P_EVO], y, u, p, cyl, p[core.P_EVO])
+                elif forward:  # start of injection: same latch as the fixed-step core
+                    x_before = y.copy()
+                    x_before[core.X_THETA] -= 1e-9
+                    x_after = y.copy()
+                    x_after[core.X_THETA] += 1e-9
+                    save = aux.copy()
+                    core.handle_events(x_before, x_after, u, p, offs, aux, cyl, m.outputs(x_after), 0.0)
+                    aux[:] = save  # keep only the injection latch (cyl table, fuel)
+                    y[core.X_FUEL] = x_after[core.X_FUEL]
+                _ = ph
+            elif what == "break":
+                aux[core.A_STUCK] = 0.0
+            elif what == "stop":
+                o = m.outputs(y)
+                if abs(o[core.O_TAU_DRIVE]) <= o[core.O_TAU_STATIC]:
+                    aux[core.A_STUCK] = 1.0
+                    y[core.X_OMEGA] = 0.0
+                    if aux[core.A_LOCKED] > 0.5:
+                        y[core.X_OMEGA_S] = 0.0
+                else:  # reverses: step just past the zero so the event does not re-trigger
+                    y = y + 1e-9 * m.f(t, y)
+                    t += 1e-9
+            elif what == "free":
+                aux[core.A_LOCKED] = 0.0
+            elif what == "lock":
+                j_e = p[core.P_J1] + core._recip_inertia(y[core.X_THETA], p, offs)
+                js = p[core.P_JS] if u[core.U_MODE] < 0.5 else p[core.P_JESS]
+                w_new = locking_speed(y[core.X_OMEGA], j_e, y[core.X_OMEGA_S], js, rg)
+                y[core.X_OMEGA] = w_new
+                y[core.X_OMEGA_S] = rg * w_new
+                aux[core.A_LOCKED] = 1.0
+            _ = y_prev
+            # nudge past the event so its root is not found again at the segment start
+            if t < t_end - 1e-12 and what == "angle":
+                y = y + 1e-9 * m.f(t, y)
+                t += 1e-9
+        aux[core.A_T] = t
+        t_out.append(t)
+        n_out.append(y[core.X_OMEGA] * 30.0 / math.pi)
+    _ = ncyl
+    return np.array(t_out), np.array(n_out)
