@@ -257,3 +257,20 @@ def test_restart_waits_while_inputs_stale() -> None:
     assert out.state is EssState.STOPPED and not out.starter_permitted and not out.pinion_engage_permitted
     out = c.update(inputs(t_s=t + 2 * DT, engine_speed_rpm=0.0, start_phase="idle", lock_lever_engaged=False, joystick_left_x=0.8))
     assert out.state is EssState.CRANKING and out.starter_permitted
+
+
+@pytest.mark.parametrize(
+    "key,value,match",
+    [
+        ("restart.soc_restart_below_frac", 0.7, "hysteresis"),
+        ("restart.coolant_restart_below_C", 45.0, "hysteresis"),
+        ("engine.refire_speed_min_rpm", 20.0, "pinion_engage_speed_max_rpm < engine.refire_speed_min_rpm"),
+        ("stop.neutral_delay_s", -1.0, r"neutral_delay_s = -1.0 is out of range"),
+        ("stop.bogus_s", 1.0, "unknown key"),
+    ],
+)
+def test_params_checked_on_load(key: str, value: float, match: str) -> None:
+    from ess.config import ConfigError
+
+    with pytest.raises(ConfigError, match=match):
+        params(**{key: value})
