@@ -92,6 +92,7 @@ class DrivelineModel:
     belt_ratio: float = param(0.5, 6.0, doc="R1/R2, alternator speed / crank speed")
     alternator_torque_Nm: float = param(0.0, 50.0, doc="estimated alternator drag tau_A at its shaft while cranking")
     pump_drag_torque_Nm: float = param(0.0, 200.0, doc="hydraulic pump drag on the crank while cranking, tau_L = -drag")
+    starter_friction_Nm: float = param(0.0, 10.0, doc="ESS motor's own bearing/seal friction at its shaft")
 
 
 @dataclass(frozen=True)

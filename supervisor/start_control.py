@@ -54,6 +54,7 @@ __all__ = [
     "InverseModelTerms",
     "inverse_model",
     "motored_pressures_Pa",
+    "MotoredCylinders",
     "ziegler_nichols_pi",
     "lyapunov_eta_bound",
     "AdaptivePI",
@@ -167,6 +168,77 @@ def motored_pressures_Pa(theta_deg: float, p: ControllerParams) -> list[float]:
     return out
 
 
+def _crossings(prev_deg: float, new_deg: float, event_deg: float) -> bool:
+    """Whether the engine angle passed ``event_deg`` (mod 720) going from ``prev_deg`` to ``new_deg`` (unwrapped)."""
+    if new_deg <= prev_deg:
+        return False
+    k = math.ceil((prev_deg - event_deg) / 720.0)
+    first = event_deg + 720.0 * k
+    if first == prev_deg:
+        first += 720.0
+    return first <= new_deg
+
+
+class MotoredCylinders:
+    """Which reference each closed cylinder compresses from, eq. (12)'s closed form.
+
+    In steady cranking every cylinder traps the intake pressure at IVC.  An
+    engine at rest has leaked every cylinder to ambient, so a cylinder whose
+    valves are closed at the rest angle compresses (or expands) from ambient
+    pressure at its rest volume until it next passes IVC - the first, softer
+    compression of a start from rest.  This tracker holds that per-cylinder
+    reference; :meth:`pressures_Pa` gives the pressures for :func:`inverse_model`.
+    """
+
+    def __init__(self, p: ControllerParams) -> None:
+        self.p = p
+        self._ref: list[tuple[float, float] | None] = [None] * p.engine.n_cylinders
+        self._theta: float | None = None  # unwrapped deg
+
+    def start_from_rest(self, theta_rest_deg: float) -> None:
+        """Cylinders leaked to ambient at engine angle ``theta_rest_deg``."""
+        e = self.p.engine
+        _, _, v_clear, lam = _cyl_geometry(self.p)
+        for c, tdc in enumerate(e.cylinder_tdc_deg):
+            th = _local_angle_rad(theta_rest_deg, tdc)
+            if math.radians(e.ivc_deg) <= th <= math.radians(e.evo_deg):
+                self._ref[c] = (e.ambient_pressure_Pa, _volume(th, v_clear, e.compression_ratio, lam))
+            else:
+                self._ref[c] = None
+        self._theta = theta_rest_deg
+
+    def advance(self, theta_deg: float) -> None:
+        """Move to engine angle ``theta_deg`` (0-720); a cylinder passing IVC traps intake air again."""
+        if self._theta is None:
+            self._theta = theta_deg
+            return
+        new = self._theta + ((theta_deg - self._theta + 360.0) % 720.0 - 360.0)
+        e = self.p.engine
+        for c, tdc in enumerate(e.cylinder_tdc_deg):
+            if self._ref[c] is not None and _crossings(self._theta, new, tdc + e.ivc_deg):
+                self._ref[c] = None
+        self._theta = new
+
+    @property
+    def from_rest(self) -> bool:
+        return any(r is not None for r in self._ref)
+
+    def pressures_Pa(self, theta_deg: float) -> list[float]:
+        e = self.p.engine
+        _, _, v_clear, lam = _cyl_geometry(self.p)
+        out = motored_pressures_Pa(theta_deg, self.p)
+        for c, tdc in enumerate(e.cylinder_tdc_deg):
+            ref = self._ref[c]
+            if ref is None:
+                continue
+            th = _local_angle_rad(theta_deg, tdc)
+            if th <= math.radians(e.evo_deg) and th >= math.radians(e.ivc_deg):
+                out[c] = ref[0] * (ref[1] / _volume(th, v_clear, e.compression_ratio, lam)) ** e.polytropic_exponent
+            else:
+                out[c] = e.intake_pressure_Pa
+        return out
+
+
 @dataclass(frozen=True)
 class InverseModelTerms:
     """eq. (42) term by term, all at the crank [N m] except ``tau_S_Nm`` (starter shaft)."""
@@ -212,6 +284,7 @@ def inverse_model(
     p: ControllerParams,
     *,
     cycle_means: tuple[float, float] | None = None,
+    pressures_Pa: list[float] | None = None,
 ) -> InverseModelTerms:
     """Starter torque feed-forward tau_S_hat, eq. (42).
 
@@ -237,12 +310,16 @@ def inverse_model(
         Engine (coolant) temperature at crank start, for eq. (18).
     p
         The supervisor's machine model.
+    pressures_Pa
+        Cylinder pressures to use instead of the steady motored ones (e.g.
+        :meth:`MotoredCylinders.pressures_Pa` in the first cycle from rest).
     """
     r, a_pis, _, lam = _cyl_geometry(p)
     kfr1, kfr2, kfr3 = _friction_coefficients(p, temp_C)
     if math.isfinite(theta_deg):
         tind, psum = 0.0, 0.0
-        for tdc, pc in zip(p.engine.cylinder_tdc_deg, motored_pressures_Pa(theta_deg, p)):
+        ps = pressures_Pa if pressures_Pa is not None else motored_pressures_Pa(theta_deg, p)
+        for tdc, pc in zip(p.engine.cylinder_tdc_deg, ps):
             g = pc - p.engine.ambient_pressure_Pa
             tind += g * a_pis * r * _lever(_local_angle_rad(theta_deg, tdc), lam)  # eq. (11)
             psum += g
@@ -254,7 +331,8 @@ def inverse_model(
     inertia = p.crank_inertia_kgm2(pinion_engaged=True) * alpha_des_rad_s2
     tau_l = -p.driveline.pump_drag_torque_Nm
     alt = p.driveline.belt_ratio * p.driveline.alternator_torque_Nm
-    tau_s = (inertia - tind + fr - tau_l + alt) / p.driveline.ring_gear_ratio  # eq. (42)
+    # eq. (42); plus the motor's own friction, which the motor torque must also overcome
+    tau_s = (inertia - tind + fr - tau_l + alt) / p.driveline.ring_gear_ratio + p.driveline.starter_friction_Nm
     return InverseModelTerms(tau_s, inertia, tind, fr, tau_l, alt)
 
 
@@ -555,6 +633,7 @@ class StartManager:
             return EngineCommand.stop()
         if math.isnan(self._temp_at_start):
             self._temp_at_start = meas.coolant_temp_C
+            self._from_rest = meas.engine_speed_rpm <= 0.0  # cylinders leaked to ambient only when at rest
         if self.phase in ("cranking", "handover") and self._check_failures(meas, t, dt):
             return EngineCommand.stop()
         if self.method == "traditional":
@@ -580,6 +659,10 @@ class StartManager:
         self._v_scale = 1.0
         self._last_cmd_Nm = 0.0
         self._sat = 0
+        self.cylinders = MotoredCylinders(self.p)
+        self._from_rest = True
+        self._cyl_synced = False
+        self._travel_deg = 0.0
         self._t_low_idle = math.nan
         self._t_handover = math.nan
         self._t_running = math.nan
@@ -662,6 +745,22 @@ class StartManager:
         self.telemetry = StartTelemetry(t, self.phase, fuel_mg=fuel)
         return EngineCommand(solenoid, "battery", 0.0, inject, fuel)
 
+    def _track_cylinders(self, theta: float, meas: EngineMeasurement, dt: float) -> list[float] | None:
+        """Cylinder pressures for the inverse model, with the first cycle of a start from rest.
+
+        Before sync the angle travelled is integrated from the bus speed; at
+        sync the rest angle is that much behind the first synced angle.
+        """
+        if not math.isfinite(theta):
+            self._travel_deg += max(meas.engine_speed_rpm, 0.0) * 6.0 * dt
+            return None
+        if not self._cyl_synced:
+            self._cyl_synced = True
+            if self._from_rest:
+                self.cylinders.start_from_rest((theta - self._travel_deg) % 720.0)
+        self.cylinders.advance(theta)
+        return self.cylinders.pressures_Pa(theta) if self.cylinders.from_rest else None
+
     def _torque_limit(self, meas: EngineMeasurement, dt: float) -> float:
         """Starter torque limit from the motor rating and power, the current limit and the battery voltage.
 
@@ -728,7 +827,12 @@ class StartManager:
         use_ff = self.method in ("proposed", "inverse-only")
         use_pi = self.method in ("proposed", "pi-only")
         theta = est.theta_deg if est.synced else math.nan
-        ff = inverse_model(theta, w_est, a_des, self._temp_at_start, self.p, cycle_means=self._cycle_means).tau_S_Nm if use_ff else 0.0
+        pressures = self._track_cylinders(theta, meas, dt)
+        ff = (
+            inverse_model(theta, w_est, a_des, self._temp_at_start, self.p, cycle_means=self._cycle_means, pressures_Pa=pressures).tau_S_Nm
+            if use_ff
+            else 0.0
+        )
         lim = self._torque_limit(meas, dt) * ramp
         e = w_des - w_est
         tau_c = 0.0
