@@ -158,21 +158,16 @@ class PlantNode:
         return self._pending is not None
 
     # ------------------------------------------------------------------ step
-    def initial_frames(self) -> list[can.Message]:
-        """The frames of step 0 (state before any command), so the supervisor can answer step 0."""
-        readings = self.plant.readings() if hasattr(self.plant, "readings") else None
-        op = self.operator(0.0, 0.0)
-        self.last_operator = op
-        if readings is None:
-            return []
-        self.last_readings = readings
-        return self._frames(readings, op)
+    def step(self, periods: int = 1) -> list[can.Message]:
+        """Advance ``periods`` control periods with the command that arrived; return the frames due.
 
-    def step(self) -> list[can.Message]:
-        """Advance one control period with the command that arrived; return the frames due."""
+        ``periods > 1`` is a coarse step (long steady stretches of a duty cycle):
+        the powertrain advances once by ``periods * control_period_s``, the step
+        counter by ``periods``, and each message is sent at most once.
+        """
         cmd = self._pending
         self._pending = None
-        if cmd is None:
+        if cmd is None and self.step_k > 0:  # step 0 has nothing to answer yet
             self.deadline_misses += 1
         speed = self.last_readings.engine_speed_rpm if self.last_readings is not None else 0.0
         op = self.operator(self.t_s, speed)
@@ -182,8 +177,8 @@ class PlantNode:
             alternator_vref_V=self.alternator_vref_V,
             ambient_temp_C=op.ambient_temp_C,
         )
-        readings = self.plant.step(cmd, inputs, self.dt)
-        self.step_k += 1
+        readings = self.plant.step(cmd, inputs, self.dt * periods)
+        self.step_k += periods
         self.t_s = self.step_k * self.dt
         self.last_readings = readings
         self.last_operator = op

@@ -108,6 +108,9 @@ class SupervisorNode:
         self.dt = node.control_period_s
         self.rx = Receiver(codec, max_counter_delta=bus_cfg.monitor.max_counter_delta, accept=REQUIRED + ("EEC1", "LFE1", "VEP1"))
         self.monitor = ReceiveMonitor.for_messages(codec, REQUIRED, bus_cfg.monitor.stale_after_periods)
+        self._base_periods = dict(self.monitor.periods_s)
+        self._step_s = self.dt
+        self._relax_until = -math.inf
         self.tx = Transmitter(codec, "SUPERVISOR")
         self.ess = EssController(ess)
         self.start = StartManager(ctrl, node.start_method)
@@ -145,6 +148,18 @@ class SupervisorNode:
             load_bus_config(),
             time_source=time_source,
         )
+
+    def set_step_multiple(self, n: int) -> None:
+        """The plant now steps ``n`` control periods at a time (coarse steps of a duty cycle):
+        expect each monitored message at least once per step, not once per DBC cycle time."""
+        step = n * self.dt
+        if step < self._step_s:
+            # back to fine steps: the last frames came on the coarse grid, so keep the
+            # coarse expectation until every message has had time to arrive on the fine one
+            self._relax_until = self.now_s + 2.0 * self._step_s
+        else:
+            self.monitor.periods_s = {k: max(v, step) for k, v in self._base_periods.items()}
+        self._step_s = step
 
     # ------------------------------------------------------------------ receive
     def _step_time(self, step16: int) -> float:
@@ -210,6 +225,9 @@ class SupervisorNode:
     def tick(self, now_s: float | None = None) -> list[can.Message]:
         """Decide for this control step and return the frames to send."""
         now = self.now_s if now_s is None else now_s
+        if now >= self._relax_until > -math.inf:
+            self.monitor.periods_s = {k: max(v, self._step_s) for k, v in self._base_periods.items()}
+            self._relax_until = -math.inf
         stale = self.monitor.stale(now)
         invalid = self._invalid(now)
         meas = self.measurement(now)
