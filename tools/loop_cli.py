@@ -118,7 +118,68 @@ def _cmd_start(args: argparse.Namespace) -> int:
     return 0
 
 
+def scenario_path(name: str) -> Path:
+    """A scenario by file path or by name in ``config/scenarios/``."""
+    from ess import paths
+
+    p = Path(name)
+    if p.suffix == ".toml" or p.exists():
+        if not p.exists():
+            raise UserError(f"scenario file {p} not found")
+        return p
+    q = paths.config_dir() / "scenarios" / f"{name}.toml"
+    if not q.exists():
+        known = sorted(x.stem for x in (paths.config_dir() / "scenarios").glob("*.toml"))
+        raise UserError(f"unknown scenario {name!r} (known: {', '.join(known)})")
+    return q
+
+
+def run_scenario_pair(name: str, out: Path, *, trace_path: Path | None = None, duration_s: float | None = None) -> dict[str, Any]:
+    """Run a scenario with the ESS and without; write metrics.json, report.md, plots (and a trace)."""
+    import can
+
+    from plant_sim.operator import load_scenario
+    from tools.scenario_report import write_report
+    from tools.scenario_run import run_scenario
+
+    path = scenario_path(name)
+    sc = load_scenario(path)
+    out.mkdir(parents=True, exist_ok=True)
+    writer = None
+    if trace_path is not None:
+        trace_path.parent.mkdir(parents=True, exist_ok=True)
+        writer = can.Logger(str(trace_path))
+    try:
+        on = run_scenario(sc, ess_enabled=True, trace=writer, duration_s=duration_s)
+    finally:
+        if writer is not None:
+            writer.stop()
+    off = run_scenario(sc, ess_enabled=False, duration_s=duration_s)
+    metrics = write_report(out, on.series, off.series, sc.name)
+    metrics["wall_s"] = {"ess_on": on.wall_s, "ess_off": off.wall_s}
+    metrics["simulated_s"] = float(on.series["t_s"][-1])
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float) + "\n")
+    write_series_csv(out / "timeseries_ess_on.csv", on.series)
+    return metrics
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    out = Path(args.out) if args.out else Path("out/run") / Path(args.scenario).stem
+    trace = out / "bus.log" if args.trace else None
+    m = run_scenario_pair(args.scenario, out, trace_path=trace, duration_s=args.duration_s)
+    print(f"{out / 'report.md'}")
+    print(json.dumps({k: m[k] for k in m if not isinstance(m[k], (dict, list))}, indent=2, default=float))
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
+    r = sub.add_parser("run", help="run a duty-cycle scenario closed loop with the ESS and without; report fuel, stops, latency")
+    r.add_argument("scenario", help="scenario name in config/scenarios/ (e.g. demo-short, idle-heavy) or a TOML path")
+    r.add_argument("--out", help="output directory (default out/run/<scenario>)")
+    r.add_argument("--trace", action="store_true", help="also write the ESS-on run's bus traffic as a candump -L log (bus.log)")
+    r.add_argument("--duration-s", type=float, help="stop after this much simulated time (default: the whole scenario)")
+    r.set_defaults(func=_cmd_run)
+
     p = sub.add_parser("start", help="engine start on the in-process closed loop (plant + supervisor over the DBC)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--method", choices=METHODS, default="proposed", help="start method (default proposed)")
