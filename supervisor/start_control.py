@@ -83,7 +83,10 @@ class EngineMeasurement:
     ``crank_angle_deg`` is the quantised tooth angle 0-720 deg (cylinder-1
     frame, 0 = its compression TDC), NaN before sync.  ``load_demand`` is the
     hydraulic demand as a fraction 0-1 of full load.  Battery current is
-    discharge-positive (eq. (39)).
+    discharge-positive (eq. (39)).  ``pinion_engaged`` (optional) says the
+    starter gear has meshed; the proposed start applies torque only then (torque
+    on a pinion still travelling mills the ring gear); without it
+    ``solenoid_feedback`` stands in.
     """
 
     t_s: float
@@ -96,6 +99,7 @@ class EngineMeasurement:
     battery_current_A: float
     coolant_temp_C: float
     load_demand: float
+    pinion_engaged: bool | None = None  # the gear is meshed (None: not on this bus, use solenoid_feedback)
 
 
 @dataclass(frozen=True)
@@ -788,7 +792,7 @@ class StartManager:
     def _ess_start(self, meas: EngineMeasurement, est: CrankEstimate, t: float, dt: float) -> EngineCommand:
         sp = self.p.speeds
         w_target = self.p.target_idle_rad_s
-        engaged = meas.solenoid_feedback
+        engaged = meas.solenoid_feedback if meas.pinion_engaged is None else meas.pinion_engaged
         if engaged and math.isnan(self.record.t_engaged_s):
             self.record.t_engaged_s = t
         w_est = est.omega_rad_s if est.synced else meas.engine_speed_rpm * _RPM

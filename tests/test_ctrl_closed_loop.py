@@ -1,0 +1,227 @@
+"""The supervisor's controllers on the plant simulator (in-process, no bus).
+
+Reads the plant through its public API (``Plant(params).step(cmd, inputs, dt_s)``,
+``true_state()``); the supervisor code itself never imports ``plant_sim``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+plant_mod = pytest.importorskip("plant_sim.plant")
+plant_params = pytest.importorskip("plant_sim.params")
+
+from supervisor.estimation import CrankKalman  # noqa: E402
+from supervisor.params import load_controller_params  # noqa: E402
+from supervisor.start_control import EngineMeasurement, MotoredCylinders, StartManager, inverse_model  # noqa: E402
+from tools.start_metrics import StartSeries, compute_metrics  # noqa: E402
+
+CP = load_controller_params()
+DT = 0.002  # the plant's control period ([actuators] control_period_s)
+T_REQUEST = 0.1
+
+
+def _measurement(r) -> EngineMeasurement:  # noqa: ANN001 - plant SensorReadings
+    return EngineMeasurement(
+        t_s=r.t_s,
+        crank_angle_deg=r.crank_angle_deg,
+        engine_speed_rpm=r.engine_speed_rpm,
+        starter_current_A=r.starter_current_A,
+        starter_speed_rpm=r.starter_speed_rpm,
+        solenoid_feedback=r.solenoid_feedback,
+        battery_voltage_V=r.battery_voltage_V,
+        battery_current_A=r.battery_current_A,
+        coolant_temp_C=r.coolant_temp_C,
+        load_demand=0.0,
+        pinion_engaged=r.pinion_engaged,
+    )
+
+
+def run_start(method: str, t_end: float = 4.0, plant_overrides: dict | None = None, seed: int = 0):
+    """Key request at 0.1 s, one control period per plant step; returns (manager, series, telemetry)."""
+    pp = plant_params.load_plant_params(overrides=plant_overrides)
+    plant = plant_mod.Plant(pp, seed=seed)
+    inputs = plant_mod.PlantInputs()
+    sm = StartManager(CP, method)
+    r = plant.step(None, inputs, DT)
+    rec: list[tuple[float, ...]] = []
+    tel = []
+    begun = False
+    while r.t_s < t_end:
+        if not begun and r.t_s >= T_REQUEST - 1e-9:
+            sm.begin(r.t_s)
+            begun = True
+        c = sm.update(_measurement(r))
+        tel.append(sm.telemetry)
+        ts = plant.true_state()
+        rec.append(
+            (r.t_s, ts.engine_speed_rpm, ts.starter_torque_Nm, ts.starter_current_A, ts.battery_voltage_V,
+             c.fuel_mass_mg_per_stroke if c.injection_enable else 0.0, c.starter_torque_cmd_Nm)
+        )
+        cmd = plant_mod.ActuatorCommand(c.solenoid, c.starter_mode, c.starter_torque_cmd_Nm, c.injection_enable, c.fuel_mass_mg_per_stroke)
+        r = plant.step(cmd, inputs, DT)
+    a = np.array(rec)
+    series = StartSeries(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], T_REQUEST)
+    return sm, series, a, tel
+
+
+@pytest.fixture(scope="module")
+def runs():
+    return {m: run_start(m, t_end=4.5) for m in ("traditional", "proposed", "pi-only", "inverse-only")}
+
+
+# ------------------------------------------------------------------ inverse model vs the plant
+
+
+def _crank_trace(overrides: dict | None = None, torque_Nm: float = 8.0, t_end: float = 1.5):
+    pp = plant_params.load_plant_params(overrides=overrides)
+    plant = plant_mod.Plant(pp, seed=0)
+    inputs = plant_mod.PlantInputs()
+    plant.step(None, inputs, DT)
+    rows = []
+    while plant.t_s < t_end:
+        plant.step(plant_mod.ActuatorCommand(True, "torque", torque_Nm, False, 0.0), inputs, DT)
+        ts = plant.true_state()
+        rows.append((ts.t_s, ts.crank_angle_deg, ts.engine_speed_rpm * math.pi / 30.0, ts.starter_torque_Nm,
+                     float(ts.pinion_engaged and ts.clutch_locked), ts.coolant_temp_C, ts.indicated_torque_Nm))
+    return pp, np.array(rows)
+
+
+def _inverse_on_trace(pp, a: np.ndarray):  # noqa: ANN001
+    t, th, w = a[:, 0], a[:, 1], a[:, 2]
+    alpha = np.gradient(w, t)
+    cyl = MotoredCylinders(CP)
+    cyl.start_from_rest(pp.engine.cyl1_initial_angle_deg % 720.0)
+    out = []
+    for k in range(len(t)):
+        cyl.advance(th[k] % 720.0)
+        out.append(inverse_model(th[k] % 720.0, w[k], alpha[k], a[k, 5], CP, pressures_Pa=cyl.pressures_Pa(th[k] % 720.0)))
+    return out
+
+
+def _balance_error(overrides: dict | None, torque_Nm: float) -> float:
+    pp, a = _crank_trace(overrides, torque_Nm=torque_Nm)
+    terms = _inverse_on_trace(pp, a)
+    m = a[:, 4] > 0.5  # pinion engaged and clutch locked: the starter drives the crank
+    assert m.sum() > 500  # > 1 s of cranking
+    assert a[-1, 2] > 60.0  # a real crank (> 570 rpm at the end)
+    tau_hat = np.array([x.tau_S_Nm for x in terms])[m]
+    tau = a[m, 3]
+    return float(np.mean(tau_hat - tau)) / float(np.mean(tau))
+
+
+@pytest.mark.parametrize("torque_Nm", [8.0, 10.0])
+def test_inverse_model_reproduces_the_plant_torque_balance_over_a_crank(torque_Nm: float) -> None:
+    """With the plant's own parameters and its true theta, omega, domega/dt, eq. (42) gives the
+    starter torque the plant needed over the crank within 5 % (mean over the crank).
+
+    The paper's inverse model has no in-cylinder heat loss, so this is checked on the plant
+    with its Woschni heat loss off (measured: 2.5 % at 8 N m, 3.9 % at 10 N m)."""
+    err = _balance_error({"combustion.heat_loss": False}, torque_Nm)
+    assert abs(err) < 0.05, err
+
+
+def test_inverse_model_with_plant_heat_loss_under_predicts_by_a_known_margin() -> None:
+    """With the plant's heat loss on, the compression/expansion hysteresis is a net loss the
+    paper's eq. (42) does not contain: tau_S_hat is 6-7 % low (measured), to be absorbed by the
+    identified friction coefficients (`ess identify`, Table 3 test case 1).  Guard the size."""
+    err = _balance_error(None, 8.0)
+    assert -0.10 < err < 0.0, err
+
+
+def test_inverse_model_indicated_torque_is_exact_without_heat_loss() -> None:
+    """Structure check: with the plant's heat loss off, eq. (11)-(13) + the from-rest tracker equal the plant's."""
+    pp, a = _crank_trace({"combustion.heat_loss": False}, t_end=1.0)
+    terms = _inverse_on_trace(pp, a)
+    ind = np.array([x.indicated_Nm for x in terms])
+    assert np.max(np.abs(ind - a[:, 6])) < 1e-3 * np.max(np.abs(a[:, 6]))
+
+
+# ------------------------------------------------------------------ estimators on the plant
+
+
+def test_crank_kalman_on_the_plant_signal() -> None:
+    pp = plant_params.load_plant_params()
+    plant = plant_mod.Plant(pp, seed=3)
+    inputs = plant_mod.PlantInputs()
+    kf_fused = CrankKalman(CP.crank_kf)
+    err_w, err_bus, err_th = [], [], []
+    r = plant.step(None, inputs, DT)
+    while plant.t_s < 1.5:
+        r = plant.step(plant_mod.ActuatorCommand(True, "torque", 9.0, False, 0.0), inputs, DT)
+        e = kf_fused.update(r.t_s, r.crank_angle_deg, r.engine_speed_rpm)
+        ts = plant.true_state()
+        if e.synced and r.t_s > 0.3:
+            w_true = ts.engine_speed_rpm * math.pi / 30.0
+            err_w.append(e.omega_rad_s - w_true)
+            err_bus.append(r.engine_speed_rpm * math.pi / 30.0 - w_true)
+            err_th.append((e.theta_deg - ts.crank_angle_deg % 720.0 + 360.0) % 720.0 - 360.0)
+    rms = lambda x: float(np.sqrt(np.mean(np.square(x))))  # noqa: E731
+    assert rms(err_w) < 1.0  # rad/s
+    assert rms(err_w) <= 1.1 * rms(err_bus)  # no worse than the ECU speed it fuses, and it adds angle and acceleration
+    assert rms(err_th) < 3.0  # deg, half a tooth
+
+
+# ------------------------------------------------------------------ closed-loop starts
+
+
+def test_proposed_start_reaches_the_band_without_fuel(runs) -> None:  # noqa: ANN001
+    sm, s, a, _ = runs["proposed"]
+    m = compute_metrics(s)
+    assert sm.phase == "running" and sm.start_complete, sm.reason
+    assert math.isfinite(m.time_to_band_s)
+    t_band = T_REQUEST + m.time_to_band_s
+    assert np.all(a[a[:, 0] <= t_band, 5] == 0.0)  # injection fully cut until the band
+    assert m.min_battery_voltage_V >= 9.0
+    assert m.overshoot_percent <= 3.0
+    assert np.all(a[:, 6] <= CP.starter.torque_max_Nm + 1e-9) and np.all(a[:, 6] >= 0.0)
+
+
+def test_proposed_beats_traditional_on_overshoot_and_jerk(runs) -> None:  # noqa: ANN001
+    mt = compute_metrics(runs["traditional"][1])
+    mp = compute_metrics(runs["proposed"][1])
+    assert runs["traditional"][0].phase == "running"
+    assert mp.overshoot_percent < mt.overshoot_percent
+    assert mp.peak_jerk_rad_s3 < mt.peak_jerk_rad_s3
+    assert mp.fuel_mg < mt.fuel_mg
+
+
+def test_adaptive_law_stays_inside_its_bound_in_closed_loop(runs) -> None:  # noqa: ANN001
+    tel = [x for x in runs["proposed"][3] if x is not None and math.isfinite(x.eta)]
+    assert len(tel) > 300
+    for x in tel:
+        assert 0.0 < x.eta <= min(1.0, CP.adaptive.eta_max)
+        assert x.eta < x.eta_bound
+
+
+def test_every_method_runs_within_limits(runs) -> None:  # noqa: ANN001
+    for method, (sm, s, a, _) in runs.items():
+        m = compute_metrics(s)
+        assert sm.phase in ("running", "failed"), method
+        assert m.min_battery_voltage_V > 8.5, method
+        if method != "traditional":
+            assert np.all(a[:, 6] <= CP.starter.torque_max_Nm + 1e-9), method
+    # feed-forward alone cannot recover the lag a torque-limited profile builds: a named failure, not a hang
+    sm = runs["inverse-only"][0]
+    assert sm.phase == "running" or sm.reason.startswith("crank time")
+
+
+@pytest.mark.parametrize("k_fr,k_j", [(1.2, 1.2), (0.8, 0.8), (1.2, 0.8), (0.8, 1.2)])
+def test_proposed_start_robust_to_friction_and_inertia(k_fr: float, k_j: float) -> None:
+    """Plant friction and inertia +-20 % off the controller's model."""
+    p0 = plant_params.load_plant_params()
+    ov = {
+        "engine.flywheel_mass_kg": p0.engine.flywheel_mass_kg * k_j,
+        "engine.engine_inertia_kgm2": p0.engine.engine_inertia_kgm2 * k_j,
+    }
+    for key in ("kfr0_Nm_per_Pa", "afr1_Nm", "bfr1_Nm_per_degC", "afr2_Nm_s_per_rad", "bfr2_Nm_s_per_rad_degC", "afr3_Nm_s2_per_rad2"):
+        ov[f"friction.{key}"] = getattr(p0.friction, key) * k_fr
+    sm, s, a, _ = run_start("proposed", t_end=4.0, plant_overrides=ov)
+    m = compute_metrics(s)
+    assert sm.phase == "running" and sm.start_complete, sm.reason
+    assert m.overshoot_percent <= 3.0
+    assert m.min_battery_voltage_V >= 9.0
+    assert np.all(a[a[:, 0] <= T_REQUEST + m.time_to_band_s, 5] == 0.0)
