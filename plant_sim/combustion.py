@@ -25,7 +25,7 @@ __all__ = [
 ]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def pressure_rate(p: float, v: float, dv: float, dq_net: float, gamma: float) -> float:
     """dP = -gamma P/V dV + (gamma-1)/V dQnet, eq. (27) (eq. (12) when dQnet = 0).
 
@@ -34,7 +34,7 @@ def pressure_rate(p: float, v: float, dv: float, dq_net: float, gamma: float) ->
     return -gamma * p / v * dv + (gamma - 1.0) / v * dq_net
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def wiebe_rate(theta: float, theta0: float, dtheta: float, a: float, m: float) -> float:
     """One Wiebe phase dxb/dtheta [1/rad], a term of eq. (29); zero before theta0."""
     if theta <= theta0:
@@ -43,7 +43,7 @@ def wiebe_rate(theta: float, theta0: float, dtheta: float, a: float, m: float) -
     return a * (m + 1.0) / dtheta * x**m * math.exp(-a * x ** (m + 1.0))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def wiebe_fraction(theta: float, theta0: float, dtheta: float, a: float, m: float) -> float:
     """Burnt fraction of one Wiebe phase, the integral of :func:`wiebe_rate`."""
     if theta <= theta0:
@@ -52,7 +52,7 @@ def wiebe_fraction(theta: float, theta0: float, dtheta: float, a: float, m: floa
     return 1.0 - math.exp(-a * x ** (m + 1.0))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def double_wiebe_rate(
     theta: float, kp: float, th0p: float, dthp: float, ap: float, mp: float, th0d: float, dthd: float, ad: float, md: float
 ) -> float:
@@ -60,7 +60,7 @@ def double_wiebe_rate(
     return kp * wiebe_rate(theta, th0p, dthp, ap, mp) + (1.0 - kp) * wiebe_rate(theta, th0d, dthd, ad, md)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def double_wiebe_fraction(
     theta: float, kp: float, th0p: float, dthp: float, ap: float, mp: float, th0d: float, dthd: float, ad: float, md: float
 ) -> float:
@@ -68,7 +68,7 @@ def double_wiebe_fraction(
     return kp * wiebe_fraction(theta, th0p, dthp, ap, mp) + (1.0 - kp) * wiebe_fraction(theta, th0d, dthd, ad, md)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def watson_premixed_fraction(phi: float, tau_ign_ms: float, a: float, b: float, c: float) -> float:
     """Premixed fraction kp = 1 - a phi^b / tau^c, eq. (30) (Watson 1980), clipped to [0, 1]."""
     if tau_ign_ms <= 0.0:
@@ -77,19 +77,19 @@ def watson_premixed_fraction(phi: float, tau_ign_ms: float, a: float, b: float, 
     return min(max(kp, 0.0), 1.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def ignition_delay_ms(phi: float, p_bar: float, t_K: float) -> float:
     """Arrhenius ignition delay, eq. (31) (Assanis et al. 2003) [ms], P in bar, T in K."""
     return 2.4 * phi ** (-0.2) * p_bar ** (-1.02) * math.exp(2100.0 / t_K)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def mean_piston_speed(omega: float, stroke: float) -> float:
     """Mean piston speed, eq. (35): nE*S/30 with nE in rpm = S*|omega|/pi [m/s]."""
     return stroke * abs(omega) / math.pi
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def woschni_gas_velocity(
     u_pis: float, c1: float, c2: float, v_disp: float, t_ref: float, p_ref: float, v_ref: float, p: float, p_mot: float
 ) -> float:
@@ -98,7 +98,7 @@ def woschni_gas_velocity(
     return max(u, 0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def woschni_coefficient(bore: float, p_bar: float, t_K: float, u_g: float) -> float:
     """Woschni heat-transfer coefficient, eq. (33) [W/m^2 K]; D in m, P in bar, T in K, u in m/s."""
     if u_g <= 0.0 or p_bar <= 0.0:
@@ -106,7 +106,7 @@ def woschni_coefficient(bore: float, p_bar: float, t_K: float, u_g: float) -> fl
     return 129.8 * bore ** (-0.2) * p_bar**0.8 * t_K ** (-0.546) * u_g**0.8
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def wall_area(x_pis: float, bore: float, v_clear: float) -> float:
     """Instantaneous wall area Ag: flat head + piston crown + exposed liner [m^2]."""
     a_pis = 0.25 * math.pi * bore * bore

@@ -170,7 +170,7 @@ _PNAMES = (
     "QBAT RBAT RSOC RTC SOCMIN "
     "THC THFRAC THUA THRAD THOPEN THBAND "
     "TOOTHN TOOTHMISS TOOTH0 "
-    "PAMB HDEG HMAX MESHDELAY ISOL LOCKTOL RCHG"
+    "PAMB HDEG HMAX MESHDELAY ISOL LOCKTOL RCHG METHOD"
 ).split()
 N_P = len(_PNAMES)
 # index constants in _PNAMES order (checked below)
@@ -185,8 +185,8 @@ P_J1, P_JS, P_JESS, P_J2, P_RG, P_R1, P_R2, P_KB, P_CB, P_NCYL = range(10)
 (P_QBAT, P_RBAT, P_RSOC, P_RTC, P_SOCMIN) = range(75, 80)
 (P_THC, P_THFRAC, P_THUA, P_THRAD, P_THOPEN, P_THBAND) = range(80, 86)
 (P_TOOTHN, P_TOOTHMISS, P_TOOTH0) = range(86, 89)
-(P_PAMB, P_HDEG, P_HMAX, P_MESHDELAY, P_ISOL, P_LOCKTOL, P_RCHG) = range(89, 96)
-assert N_P == 96
+(P_PAMB, P_HDEG, P_HMAX, P_MESHDELAY, P_ISOL, P_LOCKTOL, P_RCHG, P_METHOD) = range(89, 97)
+assert N_P == 97
 for _i, _n in enumerate(_PNAMES):
     assert globals()["P_" + _n] == _i, _n
 
@@ -295,6 +295,7 @@ class CoreArrays:
             "ISOL": g.solenoid_current_A,
             "LOCKTOL": g.lock_speed_tolerance_rad_s,
             "RCHG": bat.charge_acceptance_factor,
+            "METHOD": {"rk4": 4, "rk3": 3, "rk2": 2}[params.integrator.method],
         }
         p = np.zeros(N_P)
         for i, name in enumerate(_PNAMES):
@@ -311,14 +312,14 @@ class CoreArrays:
         self.eff = np.asarray(a.efficiency, dtype=np.float64)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def cycle_position(theta: float, offset: float) -> float:
     """A cylinder's position in its own 720 deg cycle, in [-2 pi, 2 pi), 0 = its firing TDC."""
     y = theta - offset + TWO_PI
     return y - FOUR_PI * math.floor(y / FOUR_PI) - TWO_PI
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def friction_coefficients(temp_C: float, p: np.ndarray) -> tuple[float, float, float]:
     """kfr1..kfr3 from eq. (18) at the coolant temperature."""
     k1 = max(friction_coefficient(p[P_AFR1], p[P_BFR1], temp_C), p[P_KMIN])
@@ -327,7 +328,7 @@ def friction_coefficients(temp_C: float, p: np.ndarray) -> tuple[float, float, f
     return k1, k2, k3
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rhs(
     x: np.ndarray,
     u: np.ndarray,
@@ -415,10 +416,12 @@ def rhs(
             if hl:
                 tg = pc * v / (cyl[c, C_MTRAP] * p[P_RGAS])  # eq. (21)
                 up = p[P_STROKE] * abs(w) / math.pi  # eq. (35)
-                pmot = cyl[c, C_PREF] * (cyl[c, C_VREF] / v) ** gam  # P* from eq. (12)
-                ug = p[P_WC1] * up + p[P_WC2] * vd * cyl[c, C_TREF] / (cyl[c, C_PREF] * cyl[c, C_VREF]) * (pc - pmot)  # eq. (34)
+                ug = p[P_WC1] * up  # eq. (34); the combustion term only while burning (Woschni: cg = 0 in compression)
+                if cyl[c, C_BURN] > 0.5:
+                    pmot = cyl[c, C_PREF] * (cyl[c, C_VREF] / v) ** gam  # P* from eq. (12)
+                    ug += p[P_WC2] * vd * cyl[c, C_TREF] / (cyl[c, C_PREF] * cyl[c, C_VREF]) * (pc - pmot)
                 if ug > 0.0:
-                    hg = woschni_k * (pc * 1e-5 * ug) ** 0.8 * tg ** (-0.546)  # eq. (33)
+                    hg = woschni_k * math.exp(0.8 * math.log(pc * 1e-5 * ug) - 0.546 * math.log(tg))  # eq. (33)
                     ag = 2.0 * apis + pi_bore * (xpis + vcl / apis)
                     tw = t_cool + 273.15 + p[P_TWRISE]
                     dq -= ag * hg * (tg - tw)  # eq. (32), per second
@@ -476,8 +479,9 @@ def rhs(
             ploss = p[P_ERW] * (tau_ess / p[P_EKT]) ** 2
             p_ess = (pm + ploss) / p[P_EETA] if pm + ploss >= 0.0 else (pm + ploss) * p[P_EETA]
         i_ess = p_ess / max(v_bus, 1.0)
+        v_prev = v_bus
         v_bus, i_alt = bus_solve(ocv, rb, rch, i_fixed + i_ess, i_amax, u[U_VREF], p[P_ABAND])
-        if battery_mode:
+        if battery_mode or abs(v_bus - v_prev) < 1e-9:
             break
     i_bat = i_fixed + i_ess - i_alt  # eq. (39), discharge positive
     dx[X_SOC] = soc_rate(i_bat, p[P_QBAT])  # eq. (40)
@@ -563,7 +567,7 @@ def rhs(
     out[O_OCV] = ocv
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def close_cylinder(c: int, ph: float, x: np.ndarray, u: np.ndarray, p: np.ndarray, cyl: np.ndarray, at_angle: float) -> None:
     """Valves close at cycle position ``at_angle`` with the intake charge; compress it to ``ph``."""
     lam = p[P_LROD] / p[P_RCR]
@@ -581,7 +585,7 @@ def close_cylinder(c: int, ph: float, x: np.ndarray, u: np.ndarray, p: np.ndarra
     x[X_P0 + c] = polytropic_pressure(p_ref, v_ref, v, p[P_GAMMA])  # eq. (12), rest of the sub-step
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def open_cylinder(c: int, x: np.ndarray, p: np.ndarray, cyl: np.ndarray) -> None:
     """Exhaust valve opens: cylinder at ambient pressure until the next IVC."""
     cyl[c, C_CLOSED] = 0.0
@@ -590,7 +594,7 @@ def open_cylinder(c: int, x: np.ndarray, p: np.ndarray, cyl: np.ndarray) -> None
     x[X_P0 + c] = p[P_PAMB]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _crossed(th_old: float, th_new: float, ref: float) -> int:
     """+1 if the angle ref (mod 4 pi) was passed forwards, -1 backwards, 0 if not."""
     k_old = math.floor((th_old - ref) / FOUR_PI)
@@ -602,7 +606,7 @@ def _crossed(th_old: float, th_new: float, ref: float) -> int:
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def init_cylinders(x: np.ndarray, u: np.ndarray, p: np.ndarray, offs: np.ndarray, cyl: np.ndarray, running: bool) -> None:
     """Set valve modes from the angle; closed cylinders hold the charge they trapped.
 
@@ -628,7 +632,7 @@ def init_cylinders(x: np.ndarray, u: np.ndarray, p: np.ndarray, offs: np.ndarray
     _ = lam
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def handle_events(
     x_old: np.ndarray,
     x: np.ndarray,
@@ -767,7 +771,7 @@ def handle_events(
     return changed
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _recip_inertia(theta: float, p: np.ndarray, offs: np.ndarray) -> float:
     j = 0.0
     for c in range(offs.shape[0]):
@@ -777,7 +781,7 @@ def _recip_inertia(theta: float, p: np.ndarray, offs: np.ndarray) -> float:
     return j
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _check_breakaway(x: np.ndarray, aux: np.ndarray, out: np.ndarray) -> bool:
     if aux[A_STUCK] > 0.5 and abs(out[O_TAU_DRIVE]) > out[O_TAU_STATIC]:
         aux[A_STUCK] = 0.0
@@ -785,7 +789,86 @@ def _check_breakaway(x: np.ndarray, aux: np.ndarray, out: np.ndarray) -> bool:
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def _angle_event_fraction(th0: float, th1: float, p: np.ndarray, offs: np.ndarray, inj: bool) -> float:
+    """Fraction of the sub-step th0 -> th1 at which the first IVC/EVO/SOI is crossed (2.0: none)."""
+    if th1 == th0:
+        return 2.0
+    best = 2.0
+    for c in range(offs.shape[0]):
+        for k in range(3):
+            if k == 0:
+                ref = offs[c] + p[P_IVC]
+            elif k == 1:
+                ref = offs[c] + p[P_EVO]
+            else:
+                if not inj:
+                    continue
+                ref = offs[c] + p[P_SOI]
+            if _crossed(th0, th1, ref) != 0:
+                # the crossed angle ref + 4 pi k nearest inside [th0, th1]
+                lo = min(th0, th1)
+                kk = math.ceil((lo - ref) / FOUR_PI)
+                th_e = ref + kk * FOUR_PI
+                f = (th_e - th0) / (th1 - th0)
+                if 0.0 <= f < best:
+                    best = f
+    return best
+
+
+@njit(cache=True, error_model="numpy")
+def _rk_step(
+    x: np.ndarray,
+    u: np.ndarray,
+    p: np.ndarray,
+    offs: np.ndarray,
+    ocv_x: np.ndarray,
+    ocv_y: np.ndarray,
+    eff_x: np.ndarray,
+    eff_y: np.ndarray,
+    aux: np.ndarray,
+    cyl: np.ndarray,
+    out: np.ndarray,
+    h: float,
+    order: int,
+    k1: np.ndarray,
+    k2: np.ndarray,
+    k3: np.ndarray,
+    k4: np.ndarray,
+    xt: np.ndarray,
+) -> None:
+    """One explicit Runge-Kutta step of size h from x with k1 = f(x) given (in place)."""
+    n = x.shape[0]
+    if order == 4:  # classical RK4
+        for i in range(n):
+            xt[i] = x[i] + 0.5 * h * k1[i]
+        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out)
+        for i in range(n):
+            xt[i] = x[i] + 0.5 * h * k2[i]
+        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k3, out)
+        for i in range(n):
+            xt[i] = x[i] + h * k3[i]
+        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k4, out)
+        for i in range(n):
+            x[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    elif order == 3:  # Kutta's third order
+        for i in range(n):
+            xt[i] = x[i] + 0.5 * h * k1[i]
+        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out)
+        for i in range(n):
+            xt[i] = x[i] - h * k1[i] + 2.0 * h * k2[i]
+        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k3, out)
+        for i in range(n):
+            x[i] = x[i] + h / 6.0 * (k1[i] + 4.0 * k2[i] + k3[i])
+    else:  # Heun
+        for i in range(n):
+            xt[i] = x[i] + h * k1[i]
+        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out)
+        for i in range(n):
+            x[i] = x[i] + 0.5 * h * (k1[i] + k2[i])
+
+
+@njit(cache=True, error_model="numpy")
 def advance(
     x: np.ndarray,
     u: np.ndarray,
@@ -800,7 +883,7 @@ def advance(
     out: np.ndarray,
     dt: float,
 ) -> None:
-    """Advance the crank-angle model by ``dt`` with equal RK4 sub-steps (in place)."""
+    """Advance the crank-angle model by ``dt`` with equal explicit Runge-Kutta sub-steps (in place)."""
     n = x.shape[0]
     k1 = np.empty(n)
     k2 = np.empty(n)
@@ -816,22 +899,38 @@ def advance(
         nsub = 1
     h = dt / nsub
     # k1 of the first sub-step is the evaluation above; afterwards the evaluation at the end
-    # of a sub-step (needed for the events) is the next k1, unless an event changed the modes
+    # of a sub-step (needed for the events) is the next k1, unless an event changed the modes,
+    # so a sub-step costs (stages) evaluations: RK4 4, Kutta RK3 3, Heun RK2 2
+    order = int(p[P_METHOD])
     for _ in range(nsub):
         if _check_breakaway(x, aux, out):
             rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
         for i in range(n):
             x_old[i] = x[i]
-            xt[i] = x[i] + 0.5 * h * k1[i]
-        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out)
-        for i in range(n):
-            xt[i] = x[i] + 0.5 * h * k2[i]
-        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k3, out)
-        for i in range(n):
-            xt[i] = x[i] + h * k3[i]
-        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k4, out)
-        for i in range(n):
-            x[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h, order, k1, k2, k3, k4, xt)
+        # an angle event (IVC, EVO, SOI) inside the sub-step: redo it in two parts split at the
+        # event (its fraction from linear interpolation of the angle), so that the valve opens
+        # or the fuel is latched at the event angle, not up to one sub-step late
+        f = _angle_event_fraction(x_old[X_THETA], x[X_THETA], p, offs, u[U_INJ] > 0.5)
+        if f < 1.0 - 1e-6:
+            for i in range(n):
+                x[i] = x_old[i]
+            rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+            h1 = max(f, 1e-6) * h
+            _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h1, order, k1, k2, k3, k4, xt)
+            aux[A_T] += h1
+            rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+            handle_events(x_old, x, u, p, offs, aux, cyl, out, h1)
+            for i in range(n):
+                x_old[i] = x[i]
+            rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+            h2 = h - h1
+            _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h2, order, k1, k2, k3, k4, xt)
+            aux[A_T] += h2
+            rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+            if handle_events(x_old, x, u, p, offs, aux, cyl, out, h2):
+                rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+            continue
         aux[A_T] += h
         rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
         if handle_events(x_old, x, u, p, offs, aux, cyl, out, h):
@@ -839,7 +938,7 @@ def advance(
     aux[A_NSUB] = nsub
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def sensor_vector(x: np.ndarray, aux: np.ndarray, out: np.ndarray, p: np.ndarray, timeout: float, z: np.ndarray, mean_mode: bool) -> np.ndarray:
     """Sensor values as the bus sees them (before packing into SensorReadings).
 
@@ -881,3 +980,25 @@ def sensor_vector(x: np.ndarray, aux: np.ndarray, out: np.ndarray, p: np.ndarray
     r[7] = x[X_T_COOL] + z[6]
     r[8] = x[X_FUEL] * 1e3
     return r
+
+
+@njit(cache=True, error_model="numpy")
+def advance_and_sense(
+    x: np.ndarray,
+    u: np.ndarray,
+    p: np.ndarray,
+    offs: np.ndarray,
+    ocv_x: np.ndarray,
+    ocv_y: np.ndarray,
+    eff_x: np.ndarray,
+    eff_y: np.ndarray,
+    aux: np.ndarray,
+    cyl: np.ndarray,
+    out: np.ndarray,
+    dt: float,
+    timeout: float,
+    z: np.ndarray,
+) -> np.ndarray:
+    """:func:`advance` then :func:`sensor_vector` in one compiled call (one dispatch per period)."""
+    advance(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, dt)
+    return sensor_vector(x, aux, out, p, timeout, z, False)

@@ -28,7 +28,7 @@ PINION_MESHING = 1  # solenoid energised, pinion travelling (gear.engage_delay_s
 PINION_ENGAGED = 2  # pinion meshed with the ring gear (lambda_SOL = 1, eq. (8))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def belt_torques(stretch: float, stretch_rate: float, r1: float, r2: float, kb: float, cb: float) -> tuple[float, float]:
     """Belt torques on the crank and alternator pulleys, eq. (6).
 
@@ -38,13 +38,13 @@ def belt_torques(stretch: float, stretch_rate: float, r1: float, r2: float, kb: 
     return -r1 * f, r2 * f
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def belt_energy(stretch: float, omega1: float, omega2: float, j1: float, j2: float, kb: float) -> float:
     """Kinetic (2) plus potential (3) energy of the belt system [J]."""
     return 0.5 * j1 * omega1 * omega1 + 0.5 * j2 * omega2 * omega2 + 0.5 * kb * stretch * stretch
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def clutch_torque_locked(tau_motor: float, j_motor: float, ratio: float, omega_dot_engine: float) -> float:
     """Torque the locked over-running clutch transmits at the pinion, from the starter's balance.
 
@@ -54,37 +54,37 @@ def clutch_torque_locked(tau_motor: float, j_motor: float, ratio: float, omega_d
     return tau_motor - j_motor * ratio * omega_dot_engine
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def clutch_frees(tau_clutch: float, omega_s: float, omega_sat: float) -> bool:
     """eq. (9): lambda_C -> 0 when the engine over-runs (negative clutch torque) or omega_S >= omega_S_sat."""
     return tau_clutch < 0.0 or omega_s >= omega_sat
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def clutch_locks(omega_s: float, omega_e: float, ratio: float, tol: float, omega_sat: float) -> bool:
     """eq. (9): lambda_C -> 1 when the pinion catches up with the ring gear (omega_S >= RG*omega_E)."""
     return omega_s >= ratio * omega_e - tol and omega_s < omega_sat
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def locking_speed(omega_e: float, j_engine: float, omega_s: float, j_motor: float, ratio: float) -> float:
     """Engine speed after the clutch locks: angular momentum about the crank is conserved."""
     return (j_engine * omega_e + ratio * j_motor * omega_s) / (j_engine + ratio * ratio * j_motor)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def dc_motor_current_rate(v: float, i: float, omega: float, r: float, l: float, ks: float) -> float:
     """dIS/dt from VS = IS RS + LS dIS/dt + kS wS, eq. (37)."""
     return (v - i * r - ks * omega) / l
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def dc_motor_torque(i: float, kt: float) -> float:
     """tau_S = k_tau IS, eq. (38)."""
     return kt * i
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def ess_torque_target(
     cmd: float, omega: float, v_bus: float, tau_max: float, p_max: float, i_lim: float, kt: float, r_w: float, eta: float, n_max: float
 ) -> float:

@@ -20,7 +20,7 @@ __all__ = [
 ]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def interp(x: float, xs: np.ndarray, ys: np.ndarray) -> float:
     """Piecewise-linear map, held constant outside its axis."""
     n = xs.shape[0]
@@ -35,26 +35,26 @@ def interp(x: float, xs: np.ndarray, ys: np.ndarray) -> float:
     return ys[i - 1] + f * (ys[i] - ys[i - 1])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def battery_ocv(soc: float, soc_axis: np.ndarray, ocv_axis: np.ndarray) -> float:
     """Open-circuit voltage OCV(SoC) from the map, eq. (40) [V]."""
     return interp(soc, soc_axis, ocv_axis)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def battery_resistance(soc: float, temp_C: float, r0: float, soc_factor: float, temp_coeff: float) -> float:
     """Internal resistance Rint(SoC, T), eq. (40) [ohm]; rises towards empty and below 25 degC."""
     return r0 * (1.0 + soc_factor * (1.0 - soc)) * (1.0 + temp_coeff * max(25.0 - temp_C, 0.0))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def charge_resistance(r_dis: float, soc: float, factor: float) -> float:
     """Effective resistance while charging: charge acceptance falls towards full charge [ohm]."""
     s = min(soc, 0.999)
     return r_dis * (1.0 + factor * s / (1.0 - s))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def bus_solve(ocv: float, r_dis: float, r_chg: float, i_load: float, i_amax: float, v_ref: float, band: float) -> tuple[float, float]:
     """Battery bus voltage and alternator current for a load current ``i_load`` (eq. (39)-(40) maps).
 
@@ -72,13 +72,13 @@ def bus_solve(ocv: float, r_dis: float, r_chg: float, i_load: float, i_amax: flo
     return v0 + r_dis * i_alt, i_alt
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def soc_rate(i_bat: float, capacity_As: float) -> float:
     """dSoC/dt = -IBAT / QBAT0, eq. (40) (discharge positive)."""
     return -i_bat / capacity_As
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def alternator_max_current(n_rpm: float, temp_C: float, rated: float, n0: float, nc: float, derate: float, t_ref: float) -> float:
     """Full-field alternator current map [A]: rated*(1 - exp(-(n-n0)/nc)), derated with ambient temperature."""
     if n_rpm <= n0:
@@ -86,7 +86,7 @@ def alternator_max_current(n_rpm: float, temp_C: float, rated: float, n0: float,
     return rated * (1.0 - math.exp(-(n_rpm - n0) / nc)) * max(1.0 - derate * max(temp_C - t_ref, 0.0), 0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def alternator_current(v0: float, r_bat: float, i_max: float, v_ref: float, band: float) -> float:
     """Regulated alternator current feeding a battery, eq. (39) map closed with the battery.
 
@@ -100,7 +100,7 @@ def alternator_current(v0: float, r_bat: float, i_max: float, v_ref: float, band
     return i_max * min(max(u, 0.0), 1.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def alternator_torque(i_a: float, v_a: float, omega_a: float, eff: float, drag: float, sg: float) -> float:
     """Alternator shaft torque from electrical power and efficiency map plus drag [N m]."""
     tau = drag * sg

@@ -285,8 +285,9 @@ class AmbientParams:
 
 @dataclass(frozen=True)
 class IntegratorParams:
-    """Fixed-step RK4 core: step per control period chosen so that both limits hold."""
+    """Fixed-step Runge-Kutta core: step per control period chosen so that both limits hold."""
 
+    method: str = param(choices=("rk4", "rk3", "rk2"))
     max_step_deg: float = param(0.05, 1.0)
     max_step_s: float = param(1e-6, 1e-3)
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -149,6 +149,9 @@ class TrueState:
     substeps_last_period: int
 
 
+_SENSOR_FIELDS = tuple(f.name for f in fields(SensorReadings))
+
+
 class Plant:
     """The excavator powertrain plant, advanced one control period at a time.
 
@@ -209,6 +212,7 @@ class Plant:
             ]
         )
         # noise drawn in blocks from the seeded generator (one draw per period and signal)
+        self._timeout = params.sensors.speed_timeout_s
         self._noise = np.zeros((512, 7))
         self._noise_i = self._noise.shape[0]
         self._filled: tuple[ActuatorCommand, PlantInputs] | None = None
@@ -317,8 +321,13 @@ class Plant:
                 meanvalue.leave(
                     self._x, self._u, self._arr.p, self._arr.offsets, self._aux, self._cyl, float(self._out[core.O_TAU_ALT])
                 )
-            core.advance(self._x, self._u, *self._arrays(), self._aux, self._cyl, self._out, dt_s)
             self._resolution = "crank"
+            a = self._arr
+            v = core.advance_and_sense(
+                self._x, self._u, a.p, a.offsets, a.ocv_soc, a.ocv_V, a.eff_n, a.eff,
+                self._aux, self._cyl, self._out, dt_s, self._timeout, self._next_noise(),
+            ).tolist()
+            return self._readings(v)
         return self._sensors()
 
     def _choose_mean(self) -> bool:
@@ -337,16 +346,26 @@ class Plant:
             return n > mv.exit_speed_rpm
         return n > mv.enter_speed_rpm
 
-    def _sensors(self) -> SensorReadings:
+    def sensors_now(self) -> SensorReadings:
+        """The sensor readings of the present state (without advancing time)."""
+        return self._sensors()
+
+    def _next_noise(self) -> np.ndarray:
         if self._noise_i >= self._noise.shape[0]:
             self._noise = self._rng.standard_normal(self._noise.shape) * self._noise_sigma
             self._noise_i = 0
         z = self._noise[self._noise_i]
         self._noise_i += 1
+        return z
+
+    def _sensors(self) -> SensorReadings:
         v = core.sensor_vector(
-            self._x, self._aux, self._out, self._arr.p, self.params.sensors.speed_timeout_s, z, self._resolution == "mean"
+            self._x, self._aux, self._out, self._arr.p, self._timeout, self._next_noise(), self._resolution == "mean"
         ).tolist()
-        return SensorReadings(
+        return self._readings(v)
+
+    def _readings(self, v: list[float]) -> SensorReadings:
+        values = (
             float(self._aux[core.A_T]),
             v[0],
             v[1],
@@ -361,6 +380,11 @@ class Plant:
             v[8],
             self._tripped,
         )
+        # a frozen dataclass built without its __init__ (13 object.__setattr__ calls cost ~2 us a
+        # period, as much as the physics at cranking speed); same fields, same immutability
+        r = object.__new__(SensorReadings)
+        r.__dict__.update(zip(_SENSOR_FIELDS, values))
+        return r
 
     def true_state(self) -> TrueState:
         """The true plant state (no noise, no quantisation)."""

@@ -177,15 +177,15 @@ def run_case(
         driver = lambda s: off  # noqa: E731
     n = int(round(duration / dt))
     rows: list[list[float]] = []
-    s = plant.step(ActuatorCommand(False, "battery", 0.0, False, 0.0), inp, dt)
-    peak_i = 0.0
-    min_v = float("inf")
-    peak_p = 0.0
+    # the drivers decide from the last sensor frame; before the first period, the initial one
+    s = plant.sensors_now()
+    peak_cycle = 0.0
     for _ in range(n):
         cmd = driver(s)
         s = plant.step(cmd, inp, dt)
         if record:
             rows.append(_row(plant, s, cmd))
+            peak_cycle = max(peak_cycle, max(plant.true_state().peak_pressure_last_cycle_Pa))
     data = np.array(rows) if rows else np.zeros((0, len(COLUMNS)))
     result = RunResult(case=case, data=data)
     if record and rows:
@@ -193,7 +193,8 @@ def run_case(
         t = result.column("t_s")
         peak_i = float(np.max(result.column("starter_current_A")))
         min_v = float(np.min(result.column("battery_voltage_V")))
-        peak_p = float(np.nanmax(data[:, COLUMNS.index("p_cyl1_bar") : COLUMNS.index("p_cyl4_bar") + 1]))
+        # the cycle peak tracked at every RK4 sub-step (the 2 ms samples miss the peak at speed)
+        peak_p = max(peak_cycle / 1e5, float(np.nanmax(data[:, COLUMNS.index("p_cyl1_bar") : COLUMNS.index("p_cyl4_bar") + 1])))
         last = t >= t[-1] - 1.0
         result.summary = {
             "duration_s": float(t[-1]),

@@ -1,0 +1,123 @@
+"""``ess plant``: run the plant offline (``ess plant run``); a bus-process subcommand comes later."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+from ess import paths
+from ess.errors import UserError
+from plant_sim.params import PlantParams, load_plant_params
+from plant_sim.scenarios import CASES, COLUMNS, RunResult, run_case
+
+log = logging.getLogger(__name__)
+
+__all__ = ["register", "write_outputs", "plot_result"]
+
+
+def _parse_set(items: list[str] | None) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        if not sep:
+            raise UserError(f"--set {item!r}: expected KEY=VALUE, e.g. battery.parallel_count=2")
+        value: Any
+        low = raw.strip().lower()
+        if low in ("true", "false"):
+            value = low == "true"
+        else:
+            try:
+                value = int(raw)
+            except ValueError:
+                try:
+                    value = float(raw)
+                except ValueError:
+                    value = raw
+        out[key.strip()] = value
+    return out
+
+
+def load_params_from_args(config: list[str] | None, sets: list[str] | None) -> PlantParams:
+    """The default config/plant.toml with ``--config`` files merged over it and ``--set`` overrides."""
+    files = [paths.config_file("plant"), *[Path(c) for c in (config or [])]]
+    return load_plant_params(*files, overrides=_parse_set(sets) or None)
+
+
+def plot_result(result: RunResult, path: Path) -> None:
+    """PNG of speed, starter current, battery voltage and cylinder pressures (matplotlib, Agg)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = result.column("t_s")
+    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    axes[0].plot(t, result.column("engine_speed_rpm"), label="true")
+    axes[0].plot(t, result.column("engine_speed_sensor_rpm"), lw=0.6, alpha=0.7, label="60-2 sensor")
+    axes[0].set_ylabel("engine speed [rpm]")
+    axes[0].legend(loc="lower right")
+    axes[1].plot(t, result.column("starter_current_A"))
+    axes[1].set_ylabel("starter current [A]")
+    axes[2].plot(t, result.column("battery_voltage_V"))
+    axes[2].set_ylabel("battery voltage [V]")
+    for k in range(1, 5):
+        axes[3].plot(t, result.column(f"p_cyl{k}_bar"), lw=0.6, label=f"cyl {k}")
+    axes[3].set_ylabel("cylinder pressure [bar]")
+    axes[3].set_xlabel("time [s]")
+    axes[3].legend(loc="upper right", ncol=4, fontsize=8)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(f"ess plant run --case {result.case}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_outputs(result: RunResult, out_dir: Path) -> dict[str, str]:
+    """Write ``<case>.csv``, ``<case>.png`` and ``summary.json`` into ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    csv_path = out_dir / f"{result.case}.csv"
+    with open(csv_path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(COLUMNS)
+        for row in result.data:
+            w.writerow(["" if (isinstance(v, float) and math.isnan(v)) else f"{v:.6g}" for v in row])
+    png_path = out_dir / f"{result.case}.png"
+    plot_result(result, png_path)
+    summary_path = out_dir / "summary.json"
+    summary_path.write_text(json.dumps(result.summary, indent=2) + "\n")
+    return {"csv": str(csv_path), "png": str(png_path), "summary": str(summary_path)}
+
+
+def _run(args: argparse.Namespace) -> int:
+    params = load_params_from_args(args.config, args.set)
+    if args.duration_s is not None and not args.duration_s > 0:
+        raise UserError("--duration-s must be positive")
+    result = run_case(args.case, params, duration_s=args.duration_s, torque_Nm=args.torque_Nm, seed=args.seed)
+    out_dir = Path(args.out) if args.out else Path("out") / "plant" / args.case
+    files = write_outputs(result, out_dir)
+    print(json.dumps({"case": args.case, **result.summary, "files": files}, indent=2))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``ess plant`` and its subcommands."""
+    p = sub.add_parser("plant", help="the powertrain plant simulator (paper Model 1)")
+    psub = p.add_subparsers(dest="plant_command", metavar="ACTION")
+    psub.required = True
+    r = psub.add_parser("run", help="open-loop run without the bus: key-start, crank or rundown; writes CSV + PNG")
+    r.add_argument("--case", required=True, choices=CASES)
+    r.add_argument("--torque-Nm", type=float, default=None, help="ESS motor torque for --case crank (default openloop.crank_torque_Nm)")
+    r.add_argument("--duration-s", type=float, default=None, help="simulated time (default key-start 15, crank 3, rundown 6)")
+    r.add_argument("--out", default=None, help="output directory (default out/plant/<case>)")
+    r.add_argument(
+        "--config", nargs="*", default=None, metavar="FILE", help="TOML files merged over config/plant.toml (later wins)"
+    )
+    r.add_argument("--set", action="append", default=None, metavar="KEY=VALUE", help="override, e.g. battery.parallel_count=2")
+    r.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    r.set_defaults(func=_run)
