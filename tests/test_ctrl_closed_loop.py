@@ -16,56 +16,25 @@ plant_params = pytest.importorskip("plant_sim.params")
 
 from supervisor.estimation import CrankKalman  # noqa: E402
 from supervisor.params import load_controller_params  # noqa: E402
-from supervisor.start_control import EngineMeasurement, MotoredCylinders, StartManager, inverse_model  # noqa: E402
-from tools.start_metrics import StartSeries, compute_metrics  # noqa: E402
+from supervisor.start_control import MotoredCylinders, inverse_model  # noqa: E402
+from tools.start_compare import simulate_start  # noqa: E402
+from tools.start_metrics import compute_metrics  # noqa: E402
 
 CP = load_controller_params()
 DT = 0.002  # the plant's control period ([actuators] control_period_s)
 T_REQUEST = 0.1
 
 
-def _measurement(r) -> EngineMeasurement:  # noqa: ANN001 - plant SensorReadings
-    return EngineMeasurement(
-        t_s=r.t_s,
-        crank_angle_deg=r.crank_angle_deg,
-        engine_speed_rpm=r.engine_speed_rpm,
-        starter_current_A=r.starter_current_A,
-        starter_speed_rpm=r.starter_speed_rpm,
-        solenoid_feedback=r.solenoid_feedback,
-        battery_voltage_V=r.battery_voltage_V,
-        battery_current_A=r.battery_current_A,
-        coolant_temp_C=r.coolant_temp_C,
-        load_demand=0.0,
-        pinion_engaged=r.pinion_engaged,
-    )
-
-
 def run_start(method: str, t_end: float = 4.0, plant_overrides: dict | None = None, seed: int = 0):
-    """Key request at 0.1 s, one control period per plant step; returns (manager, series, telemetry)."""
-    pp = plant_params.load_plant_params(overrides=plant_overrides)
-    plant = plant_mod.Plant(pp, seed=seed)
-    inputs = plant_mod.PlantInputs()
-    sm = StartManager(CP, method)
-    r = plant.step(None, inputs, DT)
-    rec: list[tuple[float, ...]] = []
-    tel = []
-    begun = False
-    while r.t_s < t_end:
-        if not begun and r.t_s >= T_REQUEST - 1e-9:
-            sm.begin(r.t_s)
-            begun = True
-        c = sm.update(_measurement(r))
-        tel.append(sm.telemetry)
-        ts = plant.true_state()
-        rec.append(
-            (r.t_s, ts.engine_speed_rpm, ts.starter_torque_Nm, ts.starter_current_A, ts.battery_voltage_V,
-             c.fuel_mass_mg_per_stroke if c.injection_enable else 0.0, c.starter_torque_cmd_Nm)
-        )
-        cmd = plant_mod.ActuatorCommand(c.solenoid, c.starter_mode, c.starter_torque_cmd_Nm, c.injection_enable, c.fuel_mass_mg_per_stroke)
-        r = plant.step(cmd, inputs, DT)
-    a = np.array(rec)
-    series = StartSeries(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], T_REQUEST)
-    return sm, series, a, tel
+    """Key request at 0.1 s, one control period per plant step; returns (manager, series, records, telemetry).
+
+    records columns: t, true speed, true starter torque, current, battery voltage, fuel, commanded torque.
+    """
+    sim = simulate_start(method, t_end_s=t_end, t_request_s=T_REQUEST, plant_overrides=plant_overrides, seed=seed)
+    s = sim.series
+    a = np.column_stack([s.t_s, s.engine_speed_rpm, s.starter_torque_Nm, s.starter_current_A, s.battery_voltage_V,
+                         s.fuel_mg_per_stroke, sim.commanded_torque_Nm])
+    return sim.manager, s, a, sim.telemetry
 
 
 @pytest.fixture(scope="module")

@@ -197,6 +197,7 @@ class StartMetrics:
     peak_current_A: float
     min_battery_voltage_V: float
     fuel_mg: float
+    fuel_horizon_mg: float
 
 
 def compute_metrics(
@@ -206,6 +207,7 @@ def compute_metrics(
     stable_hold_s: float = 1.0,
     ripple_window_s: float = 1.0,
     n_cylinders: int = 4,
+    fuel_horizon_s: float = 3.0,
 ) -> StartMetrics:
     """All metrics of one start.
 
@@ -213,7 +215,10 @@ def compute_metrics(
     peak current, minimum voltage, fuel and peak jerk are taken over it (to the
     end of the record if stable idle is never reached); ripple over the
     ``ripple_window_s`` after stable idle begins; overshoot over the whole
-    record after the request.
+    record after the request; ``fuel_horizon_mg`` over the fixed window
+    ``[t_request, t_request + fuel_horizon_s]`` (the same for every method, so
+    a start that reaches idle sooner is not credited with the fuel it burns
+    idling afterwards; NaN if the record is shorter).
     """
     t, n = s.t_s, s.engine_speed_rpm
     t0 = s.t_request_s
@@ -230,4 +235,9 @@ def compute_metrics(
         peak_current_A=peak_current_A(t, s.starter_current_A, t0, t_end),
         min_battery_voltage_V=min_battery_voltage_V(t, s.battery_voltage_V, t0, t_end),
         fuel_mg=fuel_injected_mg(t, s.fuel_mg_per_stroke, n, t0, t_end, n_cylinders),
+        fuel_horizon_mg=(
+            fuel_injected_mg(t, s.fuel_mg_per_stroke, n, t0, t0 + fuel_horizon_s, n_cylinders)
+            if t[-1] >= t0 + fuel_horizon_s - 1e-9
+            else math.nan
+        ),
     )
