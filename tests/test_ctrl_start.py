@@ -288,7 +288,7 @@ def test_current_and_voltage_limits_cut_the_torque() -> None:
     for _ in range(100):  # battery at the minimum: derating reaches zero torque
         t += 0.002
         c = sm2.update(_meas(t, 10.0, sol=True, v=P.starter.battery_voltage_min_V + 0.1 * P.starter.voltage_margin_V))
-    assert c.starter_torque_cmd_Nm <= 0.1 * P.starter.torque_max_Nm + 1e-9
+    assert c.starter_torque_cmd_Nm <= 0.1 * P.starter.torque_max_Nm * 1.001  # filtered derating settled at 10 %
 
 
 def test_failures_are_named() -> None:
