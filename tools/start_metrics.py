@@ -93,7 +93,8 @@ def overshoot_percent(t: np.ndarray, speed_rpm: np.ndarray, t_request: float, ta
 def ripple_peak_to_peak(t: np.ndarray, speed_rpm: np.ndarray, t_from: float, window_s: float = 1.0) -> float:
     """Peak-to-peak engine speed [rpm] over ``[t_from, t_from + window_s]``.
 
-    Used after settling: ``t_from`` = request + time to stable idle.  NaN if
+    Used after settling: ``t_from`` = request + time to stable idle + the
+    stable hold (see :func:`compute_metrics`).  NaN if
     ``t_from`` is NaN or the record does not cover the window.
     """
     if not math.isfinite(t_from) or t[-1] < t_from + window_s - 1e-9:
@@ -214,8 +215,9 @@ def compute_metrics(
     Windows: the start is ``[t_request, t_request + time_to_stable]``; energy,
     peak current, minimum voltage, fuel and peak jerk are taken over it (to the
     end of the record if stable idle is never reached); ripple over the
-    ``ripple_window_s`` after stable idle begins; overshoot over the whole
-    record after the request; ``fuel_horizon_mg`` over the fixed window
+    ``ripple_window_s`` that follows the ``stable_hold_s`` confirming stable
+    idle (so the last approach into the band is not counted as ripple);
+    overshoot over the whole record after the request; ``fuel_horizon_mg`` over the fixed window
     ``[t_request, t_request + fuel_horizon_s]`` (the same for every method, so
     a start that reaches idle sooner is not credited with the fuel it burns
     idling afterwards; NaN if the record is shorter).
@@ -229,7 +231,7 @@ def compute_metrics(
         time_to_band_s=tb,
         time_to_stable_s=ts,
         overshoot_percent=overshoot_percent(t, n, t0, target_rpm),
-        ripple_rpm=ripple_peak_to_peak(t, n, t0 + ts, ripple_window_s),
+        ripple_rpm=ripple_peak_to_peak(t, n, t0 + ts + stable_hold_s, ripple_window_s),
         peak_jerk_rad_s3=peak_angular_jerk(t, n, t0, t_end),
         starter_energy_J=starter_energy_J(t, s.starter_current_A, s.battery_voltage_V, t0, t_end),
         peak_current_A=peak_current_A(t, s.starter_current_A, t0, t_end),
