@@ -1,0 +1,639 @@
+"""``ess plant``: the plant simulator as a long-running process on one CAN bus.
+
+The loop around :class:`plant_sim.node.PlantNode` (which never touches a bus)
+in one of two timing modes:
+
+*lockstep*
+    The plant is the time master.  It waits until the supervisor is on the bus
+    (its safe command), then per control step publishes its frames
+    (``PLANT_CRANK`` last, carrying the step counter) and waits for the
+    ``SUP_ENGINE_CMD`` echoing that step before it advances.  A run is the same
+    whatever the speed of the machine, and without frame loss it is bit for bit
+    the in-process run of :func:`tools.closed_loop.run_closed_loop`.  A lost
+    command is waited for ``command_timeout_s`` (wall clock), then the plant
+    advances with no command: a deadline miss, and after
+    ``actuators.watchdog_periods`` misses the actuator watchdog goes safe.
+*realtime*
+    The plant steps at the wall-clock period boundaries with whatever valid
+    command arrived (latest wins).  A period without a new command is a
+    deadline miss; the watchdog applies as above.
+
+Frames the plant does not expect - foreign identifiers, wrong DLC, bad CRC or
+counter, implausible values - are ignored and counted by the node's receiver.
+SIGINT and SIGTERM end the run cleanly after the current step: the summary is
+written and the bus shut down.
+
+Only this loop reads the clock; the node and the plant get simulated time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import random
+import signal
+import socket
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+
+from ess import paths
+from ess.bus import add_bus_arguments, open_bus, settings_from_args
+from ess.config import load, param
+from ess.errors import UserError
+from ess.messages import Decoded, load_bus_config, load_codec
+from plant_sim.node import OperatorFrame, OperatorSource, PlantNode, idle_operator
+from plant_sim.params import load_plant_params
+from plant_sim.plant import InitialConditions, Plant
+
+log = logging.getLogger(__name__)
+
+MODES = ("lockstep", "realtime")
+
+
+class PeerTimeoutError(UserError):
+    """The other node did not appear on the bus in time."""
+
+    exit_code = 5
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+@dataclass(frozen=True)
+class PlantLoopParams:
+    """``[plant]`` of ``config/process.toml``: the plant's bus loop."""
+
+    mode: str = param(choices=MODES)
+    command_timeout_s: float = param(0.0005, 60.0)
+    supervisor_wait_s: float = param(0.1, 3600.0)
+    receive_buffer_bytes: int = param(0, 1 << 28)
+    overrun_threshold_s: float = param(0.0001, 1.0)
+
+
+@dataclass(frozen=True)
+class OperatorParams:
+    """``[operator]`` of ``config/process.toml``: the scripted operators and their start."""
+
+    initial_engine_speed_rpm: float = param(0.0, 3000.0)
+    initial_coolant_temp_C: float = param(-40.0, 120.0)
+    initial_soc_frac: float = param(0.0, 1.0)
+    ambient_temp_C: float = param(-40.0, 60.0)
+    restart_at_s: float = param(0.0, 1e6)
+    joystick_frac: float = param(-1.0, 1.0)
+    work_s: float = param(0.0, 1e6)
+    key_start_at_s: float = param(0.0, 1e6)
+    key_hold_s: float = param(0.0, 10.0)
+    cycle_period_s: float = param(1.0, 1e6)
+    cycle_work_s: float = param(0.0, 1e6)
+    work_demand_frac: float = param(0.0, 1.0)
+    work_load_torque_Nm: float = param(0.0, 1000.0)
+    engine_ready_speed_rpm: float = param(0.0, 3000.0)
+
+
+def process_config_path() -> Path:
+    return paths.config_file("process")
+
+
+def load_plant_loop_params(*files: str | Path, overrides: dict[str, Any] | None = None) -> PlantLoopParams:
+    return load(PlantLoopParams, *(files or (process_config_path(),)), table="plant", overrides=overrides)
+
+
+def load_operator_params(*files: str | Path, overrides: dict[str, Any] | None = None) -> OperatorParams:
+    return load(OperatorParams, *(files or (process_config_path(),)), table="operator", overrides=overrides)
+
+
+# --------------------------------------------------------------------------- scripted operators
+
+
+def _frame(op: OperatorParams, key: int, joy_ry: float, lever: bool, demand: float, load_Nm: float) -> OperatorFrame:
+    return OperatorFrame(key, 0.0, 0.0, 0.0, joy_ry, 0.0, 0.0, lever, True, demand, load_Nm, op.ambient_temp_C)
+
+
+def stop_start_cycle_operator(op: OperatorParams) -> OperatorSource:
+    """Warm engine at idle, hands off and lock lever engaged until ``restart_at_s``, then the
+    right joystick at ``joystick_frac`` (lever released) for ``work_s``, then hands off again.
+
+    With config/ess.toml the ESS stops the engine at 10 s (on time) and the joystick restarts it.
+    """
+
+    def at(t_s: float, engine_speed_rpm: float) -> OperatorFrame:  # noqa: ARG001
+        if t_s < op.restart_at_s:
+            return _frame(op, 1, 0.0, True, 0.0, 0.0)
+        if t_s < op.restart_at_s + op.work_s:
+            return _frame(op, 1, op.joystick_frac, False, 0.0, 0.0)
+        return _frame(op, 1, 0.0, False, 0.0, 0.0)
+
+    return at
+
+
+def key_start_operator(op: OperatorParams) -> OperatorSource:
+    """Key off, START at ``key_start_at_s`` for ``key_hold_s``, then RUN; hands off, lever engaged."""
+
+    def at(t_s: float, engine_speed_rpm: float) -> OperatorFrame:  # noqa: ARG001
+        t0 = op.key_start_at_s
+        key = 0 if t_s < t0 else 2 if t_s < t0 + op.key_hold_s else 1
+        return _frame(op, key, 0.0, True, 0.0, 0.0)
+
+    return at
+
+
+def duty_cycle_operator(op: OperatorParams) -> OperatorSource:
+    """Repeating work and wait: ``cycle_work_s`` of work (joystick, hydraulic demand and load once
+    the engine is above ``engine_ready_speed_rpm``), then hands off with the lock lever engaged
+    for the rest of ``cycle_period_s`` - where the ESS stops the engine."""
+
+    def at(t_s: float, engine_speed_rpm: float) -> OperatorFrame:
+        phase = math.fmod(t_s, op.cycle_period_s)
+        if phase < op.cycle_work_s:
+            # the joystick swings (dig, swing, dump) but stays beyond the dead band
+            joy = op.joystick_frac * (0.6 + 0.4 * math.sin(2.0 * math.pi * phase / 5.0))
+            ready = engine_speed_rpm >= op.engine_ready_speed_rpm
+            demand = op.work_demand_frac if ready else 0.0
+            return _frame(op, 1, joy, False, demand, op.work_load_torque_Nm if ready else 0.0)
+        return _frame(op, 1, 0.0, True, 0.0, 0.0)
+
+    return at
+
+
+def _idle(op: OperatorParams) -> OperatorSource:
+    return idle_operator(op.ambient_temp_C)
+
+
+#: name -> (operator factory, engine running at the start)
+OPERATORS: dict[str, tuple[Callable[[OperatorParams], OperatorSource], bool]] = {
+    "stop-start-cycle": (stop_start_cycle_operator, True),
+    "key-start": (key_start_operator, False),
+    "duty-cycle": (duty_cycle_operator, True),
+    "idle": (_idle, True),
+}
+
+
+def initial_conditions(name: str, op: OperatorParams) -> InitialConditions:
+    """The plant's start for operator ``name`` (warm; running at idle unless it is a key start)."""
+    running = OPERATORS[name][1]
+    return InitialConditions(
+        engine_speed_rpm=op.initial_engine_speed_rpm if running else 0.0,
+        coolant_temp_C=op.initial_coolant_temp_C,
+        ambient_temp_C=op.ambient_temp_C,
+        soc=op.initial_soc_frac,
+    )
+
+
+def build_plant_node(
+    operator: str,
+    *,
+    seed: int = 0,
+    lockstep: bool = True,
+    control_period_s: float | None = None,
+    plant_config: tuple[str | Path, ...] = (),
+    process_config: tuple[str | Path, ...] = (),
+    resolution: str = "auto",
+) -> PlantNode:
+    """The plant node of operator ``name``, as :func:`tools.closed_loop.build` builds it.
+
+    ``control_period_s`` defaults to ``config/node.toml``'s (the supervisor's period) so both
+    processes run the same step; it is read here as a plain TOML value so the plant does not
+    import the supervisor package.
+    """
+    if operator not in OPERATORS:
+        raise UserError(f"unknown operator {operator!r} (one of {', '.join(OPERATORS)})")
+    op = load_operator_params(*process_config)
+    if control_period_s is None:
+        import tomllib
+
+        with open(paths.config_file("node"), "rb") as fh:
+            control_period_s = float(tomllib.load(fh)["control_period_s"])
+    plant = Plant(load_plant_params(*plant_config), seed=seed, initial=initial_conditions(operator, op))
+    plant.set_resolution(resolution)
+    bus_cfg = load_bus_config()
+    return PlantNode(
+        plant,
+        load_codec(),
+        OPERATORS[operator][0](op),
+        control_period_s,
+        lockstep=lockstep,
+        max_counter_delta=bus_cfg.monitor.max_counter_delta,
+    )
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def raise_receive_buffer(bus: can.BusABC, nbytes: int) -> int | None:
+    """Ask for an ``nbytes`` socket receive buffer on a udp_multicast or socketcan bus.
+
+    Returns the size the kernel granted (Linux reports twice the request), or None when the
+    bus has no socket to tune.  Root may exceed ``net.core.rmem_max`` with SO_RCVBUFFORCE.
+    """
+    if nbytes <= 0:
+        return None
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None) or getattr(bus, "socket", None)
+    if not isinstance(sock, socket.socket):
+        return None
+    for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+        if opt is None:
+            continue
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, nbytes)
+            break
+        except OSError:
+            continue
+    got = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    log.debug("receive buffer %d bytes (asked %d)", got, nbytes)
+    return got
+
+
+def rss_kB() -> int:
+    """Resident set size of this process (``VmRSS`` of /proc/self/status)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return -1
+
+
+def percentiles_us(samples: list[float]) -> dict[str, float | int | None]:
+    """p50/p99/max of latencies given in seconds, in microseconds."""
+    if not samples:
+        return {"n": 0, "p50_us": None, "p99_us": None, "max_us": None}
+    s = sorted(samples)
+    n = len(s)
+
+    def q(p: float) -> float:
+        return s[min(n - 1, int(math.ceil(p * n)) - 1)] * 1e6
+
+    return {"n": n, "p50_us": q(0.50), "p99_us": q(0.99), "max_us": s[-1] * 1e6}
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM; the loops check it once per step."""
+
+    def __init__(self) -> None:
+        self.set = False
+        self.signal: str | None = None
+
+    def install(self) -> None:
+        def handler(signum: int, frame: Any) -> None:  # noqa: ARG001
+            self.set = True
+            self.signal = signal.Signals(signum).name
+
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+
+
+# --------------------------------------------------------------------------- the loop
+
+
+SERIES = ("t_s", "engine_speed_rpm", "ess_state", "solenoid", "injection_enable", "starter_torque_cmd_Nm", "watchdog_tripped")
+
+
+class PlantLoop:
+    """Moves the plant node's frames over a python-can bus in lockstep or real time.
+
+    Parameters
+    ----------
+    node
+        The plant node (its ``lockstep`` flag must match ``params.mode``).
+    bus
+        An open bus; the caller shuts it down.
+    params
+        Loop settings.
+    record_every
+        Record the series every n-th step (as ``run_closed_loop(record_every=n)``).
+    rx_drop_frac, seed
+        Drop this fraction of received frames before the node sees them (seeded): frame
+        loss for the robustness tests.
+    stop
+        Checked once per step; set by the signal handlers.
+    rss_every_s
+        Sample this process's RSS every so many simulated seconds (0: never).
+    """
+
+    def __init__(
+        self,
+        node: PlantNode,
+        bus: can.BusABC,
+        params: PlantLoopParams,
+        *,
+        record_every: int = 1,
+        rx_drop_frac: float = 0.0,
+        seed: int = 0,
+        stop: StopFlag | None = None,
+        rss_every_s: float = 0.0,
+    ) -> None:
+        if node.lockstep != (params.mode == "lockstep"):
+            raise ValueError("PlantNode.lockstep must match the loop mode")
+        self.node = node
+        self.bus = bus
+        self.p = params
+        self.record_every = max(1, record_every)
+        self.rx_drop_frac = rx_drop_frac
+        self._rng = random.Random(seed)
+        self.stop = stop or StopFlag()
+        self.rss_every_steps = int(round(rss_every_s / node.dt)) if rss_every_s > 0 else 0
+        codec = node.codec
+        self._cmd_id = codec.by_name["SUP_ENGINE_CMD"].frame_id
+        self._own_ids = frozenset(md.frame_id for md in codec.by_name.values() if md.sender == "PLANT")
+        self._crank_id = codec.by_name["PLANT_CRANK"].frame_id
+        self.series: dict[str, list[float]] = {k: [] for k in SERIES}
+        self.events: list[dict[str, Any]] = []
+        self.rss: list[tuple[float, int]] = []
+        self.frames_sent = 0
+        self.frames_received = 0
+        self.frames_dropped = 0
+        self.own_echoes = 0
+        self.send_errors = 0
+        self.command_timeouts = 0
+        self.overruns = 0
+        self.rtt_s: list[float] = []
+        self.echo_lag: dict[int, int] = {}
+        self._t_crank_sent = 0.0
+        self._prev: dict[str, Any] = {}
+        self.wall_s = 0.0
+
+    # ------------------------------------------------------------------ I/O
+    def _send(self, frames: list[can.Message]) -> None:
+        for f in frames:
+            try:
+                self.bus.send(f)
+                self.frames_sent += 1
+            except can.CanError as exc:
+                self.send_errors += 1
+                log.debug("send failed: %s", exc)
+        self._t_crank_sent = time.perf_counter()
+
+    def _handle(self, msg: can.Message) -> None:
+        """One received frame: drop own echoes and injected losses, then the node."""
+        if msg.arbitration_id in self._own_ids and msg.is_extended_id:
+            self.own_echoes += 1
+            return
+        self.frames_received += 1
+        if self.rx_drop_frac and self._rng.random() < self.rx_drop_frac:
+            self.frames_dropped += 1
+            return
+        r = self.node.on_frame(msg)
+        if isinstance(r, Decoded) and r.name == "SUP_ENGINE_CMD":
+            lag = (self.node.step_k - int(r.signals["StepEcho"])) & 0xFFFF
+            self.echo_lag[lag] = self.echo_lag.get(lag, 0) + 1
+            if lag == 0:
+                self.rtt_s.append(time.perf_counter() - self._t_crank_sent)
+        elif r is None:
+            pass
+
+    def _recv_until(self, deadline: float, until_command: bool) -> bool:
+        """Receive until ``deadline`` (perf_counter) or, with ``until_command``, a command is pending."""
+        node = self.node
+        while True:
+            if until_command and node.command_pending:
+                return True
+            if self.stop.set:
+                return False
+            rem = deadline - time.perf_counter()
+            if rem <= 0.0:
+                return node.command_pending
+            try:
+                msg = self.bus.recv(timeout=rem)
+            except can.CanError as exc:
+                log.warning("receive failed: %s", exc)
+                continue
+            if msg is not None:
+                self._handle(msg)
+
+    def wait_for_supervisor(self) -> None:
+        """Block until a ``SUP_ENGINE_CMD`` is seen (the supervisor's safe hello); discard it."""
+        deadline = time.perf_counter() + self.p.supervisor_wait_s
+        log.info("waiting up to %.0f s for the supervisor", self.p.supervisor_wait_s)
+        while not self.stop.set:
+            rem = deadline - time.perf_counter()
+            if rem <= 0:
+                raise PeerTimeoutError(f"no supervisor frame on the bus within {self.p.supervisor_wait_s:g} s")
+            msg = self.bus.recv(timeout=min(rem, 0.5))
+            if msg is not None and msg.arbitration_id == self._cmd_id:
+                break
+        # the hellos carry StepEcho 0 and are not part of the run: let the node never see them
+        while self.bus.recv(timeout=0.0) is not None:
+            pass
+        log.info("supervisor on the bus")
+
+    # ------------------------------------------------------------------ bookkeeping
+    def _observe(self, k: int) -> None:
+        node = self.node
+        r = node.last_readings
+        status = node.last_status
+        ess = int(status["EssState"]) if status is not None else -1
+        cur = {
+            "pinion_engaged": bool(r.pinion_engaged),
+            "watchdog_tripped": bool(r.watchdog_tripped),
+            "ess_state": ess,
+        }
+        if cur != self._prev:
+            for key, v in cur.items():
+                if self._prev.get(key) != v:
+                    self.events.append({"step": node.step_k, "t_s": node.t_s, "what": key, "value": v})
+                    log.info("t=%.3f s step %d: %s -> %s", node.t_s, node.step_k, key, v)
+            self._prev = cur
+        if k % self.record_every == 0:
+            ts = node.plant.true_state()
+            cmd = node.plant.active_command()
+            s = self.series
+            s["t_s"].append(ts.t_s)
+            s["engine_speed_rpm"].append(ts.engine_speed_rpm)
+            s["ess_state"].append(float(ess))
+            s["solenoid"].append(float(cmd.solenoid))
+            s["injection_enable"].append(float(cmd.injection_enable))
+            s["starter_torque_cmd_Nm"].append(cmd.starter_torque_cmd_Nm)
+            s["watchdog_tripped"].append(float(r.watchdog_tripped))
+        if self.rss_every_steps and k % self.rss_every_steps == 0:
+            self.rss.append((node.t_s, rss_kB()))
+
+    # ------------------------------------------------------------------ run
+    def run(self, duration_s: float) -> dict[str, Any]:
+        """Run ``duration_s`` of simulated time (or until stopped); return the summary."""
+        n_steps = int(round(duration_s / self.node.dt))
+        t0 = time.perf_counter()
+        if self.p.mode == "lockstep":
+            k = self._run_lockstep(n_steps)
+        else:
+            k = self._run_realtime(n_steps)
+        self.wall_s = time.perf_counter() - t0
+        return self.summary(k)
+
+    def _run_lockstep(self, n_steps: int) -> int:
+        node = self.node
+        self.wait_for_supervisor()
+        t_start = time.perf_counter()
+        k = 0
+        while k < n_steps and not self.stop.set:
+            if k > 0:
+                timeout = self.p.supervisor_wait_s if k == 1 else self.p.command_timeout_s
+                if not self._recv_until(time.perf_counter() + timeout, until_command=True) and not self.stop.set:
+                    self.command_timeouts += 1
+                    log.debug("step %d: no command within %.3f s", node.step_k, timeout)
+            if self.stop.set:
+                break
+            if k == 1:
+                t_start = time.perf_counter()  # the first answer includes the supervisor's warm-up
+            frames = node.step()
+            self._send(frames)
+            self._observe(k)
+            k += 1
+        self._lockstep_wall_s = time.perf_counter() - t_start
+        return k
+
+    def _run_realtime(self, n_steps: int) -> int:
+        node = self.node
+        dt = node.dt
+        self.wait_for_supervisor()
+        t_next = time.perf_counter()
+        k = 0
+        while k < n_steps and not self.stop.set:
+            self._recv_until(t_next, until_command=False)
+            late = time.perf_counter() - t_next
+            if late > self.p.overrun_threshold_s:
+                self.overruns += 1
+                if late > 10 * dt:  # far behind (debugger, suspended): re-anchor instead of racing
+                    t_next = time.perf_counter()
+            frames = node.step()
+            self._send(frames)
+            self._observe(k)
+            k += 1
+            t_next += dt
+        return k
+
+    def summary(self, steps: int) -> dict[str, Any]:
+        node = self.node
+        sim_s = steps * node.dt
+        paced_wall = getattr(self, "_lockstep_wall_s", self.wall_s)
+        return {
+            "mode": self.p.mode,
+            "steps": steps,
+            "sim_s": sim_s,
+            "wall_s": self.wall_s,
+            "real_time_factor": (sim_s / paced_wall) if paced_wall > 0 else None,
+            "stopped_by": self.stop.signal,
+            "deadline_misses": node.deadline_misses,
+            "command_timeouts": self.command_timeouts,
+            "stale_echoes": node.stale_echoes,
+            "overruns": self.overruns,
+            "echo_lag_steps": {str(k): v for k, v in sorted(self.echo_lag.items())},
+            "round_trip": percentiles_us(self.rtt_s),
+            "frames_sent": self.frames_sent,
+            "frames_received": self.frames_received,
+            "frames_dropped_injected": self.frames_dropped,
+            "own_echoes": self.own_echoes,
+            "send_errors": self.send_errors,
+            "rx_accepted": dict(node.rx.accepted),
+            "rx_rejected": node.rx.rejected_by_reason(),
+            "rx_ignored": node.rx.ignored,
+            "watchdog_tripped_at_end": bool(node.last_readings.watchdog_tripped) if node.last_readings else None,
+            "events": self.events,
+            "rss_kB": self.rss,
+            "record_every": self.record_every,
+            "series": self.series,
+        }
+
+
+# --------------------------------------------------------------------------- entry points
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``ess plant`` (the bus process)."""
+    add_bus_arguments(parser)
+    parser.add_argument("--mode", choices=MODES, help="timing mode (default: [plant] mode of config/process.toml)")
+    parser.add_argument("--operator", default="stop-start-cycle", choices=tuple(OPERATORS), help="scripted operator (default stop-start-cycle)")
+    parser.add_argument("--duration-s", type=float, default=20.0, help="simulated time to run (default 20 s)")
+    parser.add_argument("--seed", type=int, default=0, help="plant sensor-noise seed (as the in-process run)")
+    parser.add_argument("--process-config", action="append", default=[], metavar="FILE", help="process settings merged over config/process.toml")
+    parser.add_argument("--plant-config", action="append", default=[], metavar="FILE", help="plant parameters (default config/plant.toml)")
+    parser.add_argument("--command-timeout-s", type=float, help="lockstep: wait for a step's command (overrides the config)")
+    parser.add_argument("--resolution", default="auto", choices=("auto", "crank", "mean"), help="plant model resolution (default auto)")
+    parser.add_argument("--record-every", type=int, default=1, help="record the series every n-th step (default 1)")
+    parser.add_argument("--rss-every-s", type=float, default=0.0, help="sample RSS every so many simulated seconds (default never)")
+    parser.add_argument("--rx-drop-frac", type=float, default=0.0, help="drop this fraction of received frames (test frame loss)")
+    parser.add_argument("--drop-seed", type=int, default=1, help="seed of the injected frame loss")
+    parser.add_argument("--out", metavar="FILE", help="write the run summary and series as JSON")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run the plant process; returns the exit code (a UserError propagates to the CLI)."""
+    files = (process_config_path(), *args.process_config)
+    overrides: dict[str, Any] = {}
+    if args.mode:
+        overrides["mode"] = args.mode
+    if args.command_timeout_s is not None:
+        overrides["command_timeout_s"] = args.command_timeout_s
+    params = load_plant_loop_params(*files, overrides=overrides or None)
+    if not 0.0 <= args.rx_drop_frac < 1.0:
+        raise UserError("--rx-drop-frac must be in [0, 1)")
+    node = build_plant_node(
+        args.operator,
+        seed=args.seed,
+        lockstep=params.mode == "lockstep",
+        plant_config=tuple(args.plant_config),
+        process_config=files,
+        resolution=args.resolution,
+    )
+    stop = StopFlag()
+    stop.install()
+    settings = settings_from_args(args)
+    bus = open_bus(settings)
+    try:
+        raise_receive_buffer(bus, params.receive_buffer_bytes)
+        loop = PlantLoop(
+            node,
+            bus,
+            params,
+            record_every=args.record_every,
+            rx_drop_frac=args.rx_drop_frac,
+            seed=args.drop_seed,
+            stop=stop,
+            rss_every_s=args.rss_every_s,
+        )
+        log.info("plant: %s, operator %s, %.1f s, %s", params.mode, args.operator, args.duration_s, settings.describe())
+        summary = loop.run(args.duration_s)
+    finally:
+        bus.shutdown()
+    summary["operator"] = args.operator
+    summary["seed"] = args.seed
+    summary["bus"] = settings.describe()
+    log.info(
+        "plant done: %d steps, %.2f s wall, %d deadline misses, rejected %s",
+        summary["steps"],
+        summary["wall_s"],
+        summary["deadline_misses"],
+        summary["rx_rejected"],
+    )
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        with open(args.out, "w") as fh:
+            json.dump(summary, fh)
+    return 0
+
+
+def cli(argv: list[str] | None = None) -> int:
+    """``python -m plant_sim.process``: the same as ``ess plant`` without the ``ess`` front end."""
+    parser = argparse.ArgumentParser(prog="python -m plant_sim.process", description=__doc__.splitlines()[0])
+    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=getattr(logging, args.log_level), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        return main(args)
+    except UserError as exc:
+        print(f"ess plant: {exc}", file=sys.stderr)
+        return exc.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(cli())
