@@ -194,3 +194,23 @@ def test_proposed_start_robust_to_friction_and_inertia(k_fr: float, k_j: float) 
     assert m.overshoot_percent <= 3.0
     assert m.min_battery_voltage_V >= 9.0
     assert np.all(a[a[:, 0] <= T_REQUEST + m.time_to_band_s, 5] == 0.0)
+
+
+def test_soc_estimator_on_the_plant_battery() -> None:
+    """The supervisor never sees the true SoC: its EKF, started 0.3 off, finds the plant's from V and I."""
+    from supervisor.estimation import SocEstimator
+
+    pp = plant_params.load_plant_params()
+    plant = plant_mod.Plant(pp, seed=5, initial=plant_mod.InitialConditions(soc=0.62))
+    est = SocEstimator(CP.battery, CP.soc_estimator)  # prior 0.8 +- 0.2 from the config
+    t, dt = 0.0, 0.05
+    out = None
+    while t < 40.0:
+        load = 25.0 if (int(t) // 5) % 2 == 0 else 5.0  # accessories switching, engine off
+        r = plant.step(None, plant_mod.PlantInputs(electrical_load_A=load), dt)
+        t = r.t_s
+        out = est.update(r.t_s, r.battery_current_A, r.battery_voltage_V)
+    assert out is not None
+    true_soc = plant.true_state().soc
+    assert abs(out.soc - true_soc) < 0.03, (out.soc, true_soc)
+    assert abs(CP.soc_estimator.initial_soc - true_soc) > 0.15  # the prior really was off
