@@ -972,6 +972,8 @@ def sensor_vector(x: np.ndarray, aux: np.ndarray, out: np.ndarray, p: np.ndarray
                 per_pitch = max((aux[A_EDGE_T] - aux[A_PREV_T]) / dn, since / dn_next, 1e-9)
                 speed = max(pitch_deg / 6.0 / per_pitch + z[0], 0.0)  # deg/s / 6 = rpm
         r[1] = speed
+    if r[0] >= 720.0:  # float rounding of a tiny negative angle modulo 720
+        r[0] -= 720.0
     r[2] = out[O_I_START] + z[1]
     r[3] = x[X_OMEGA_S] * rpm + z[2]
     r[4] = out[O_V_BAT] + z[3]

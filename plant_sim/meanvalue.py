@@ -108,10 +108,13 @@ from plant_sim.params import PlantParams
 
 __all__ = ["mean_value_arrays", "enter", "leave", "advance_mean", "mean_motored_gauge_pressure"]
 
-MV_ETA = 0
-MV_PMEP = 1
-MV_PG = 2  # cycle-mean sum of gauge pressures of all cylinders (motored), for the kfr0 term
-N_MV = 3
+MV_PMEP = 0
+MV_PG = 1  # cycle-mean sum of gauge pressures of all cylinders (motored), for the kfr0 term
+MV_PGF = 2  # added by combustion per kg of fuel per stroke [Pa/kg]
+MV_NETA = 3  # number of points of the efficiency map, then speeds [rpm], then efficiencies
+MV_ETA0 = 4
+MAX_ETA_POINTS = 16
+N_MV = MV_ETA0 + 2 * MAX_ETA_POINTS
 
 
 def mean_motored_gauge_pressure(params: PlantParams, n: int = 2880) -> float:
@@ -132,9 +135,15 @@ def mean_motored_gauge_pressure(params: PlantParams, n: int = 2880) -> float:
 def mean_value_arrays(params: PlantParams) -> np.ndarray:
     """Parameter vector of the mean-value model."""
     mv = np.zeros(N_MV)
-    mv[MV_ETA] = params.mean_value.indicated_efficiency
+    n = len(params.mean_value.efficiency_speed_rpm)
+    if n > MAX_ETA_POINTS:
+        raise ValueError(f"mean_value efficiency map has more than {MAX_ETA_POINTS} points")
+    mv[MV_NETA] = n
+    mv[MV_ETA0 : MV_ETA0 + n] = params.mean_value.efficiency_speed_rpm
+    mv[MV_ETA0 + MAX_ETA_POINTS : MV_ETA0 + MAX_ETA_POINTS + n] = params.mean_value.indicated_efficiency
     mv[MV_PMEP] = params.mean_value.pumping_mep_Pa
     mv[MV_PG] = mean_motored_gauge_pressure(params)
+    mv[MV_PGF] = params.mean_value.fired_gauge_pressure_Pa_per_mg * 1e6
     return mv
 
 
@@ -195,10 +204,16 @@ def advance_mean(
             w = x[X_OMEGA] if stage == 0 else w_mid
             mf = min(u[U_FUEL], p[P_MFMAX]) if u[U_INJ] > 0.5 else 0.0
             q_in = mf * p[P_LHV] * p[P_ETAC] * ncyl * max(w, 0.0) / FOUR_PI  # W
-            tau_ind = mv[MV_ETA] * mf * p[P_LHV] * p[P_ETAC] * ncyl / FOUR_PI - mv[MV_PMEP] * vd_cyl * ncyl / FOUR_PI
+            n_eta = int(mv[MV_NETA])
+            eta = interp(
+                abs(w) * 30.0 / math.pi,
+                mv[MV_ETA0 : MV_ETA0 + n_eta],
+                mv[MV_ETA0 + MAX_ETA_POINTS : MV_ETA0 + MAX_ETA_POINTS + n_eta],
+            )
+            tau_ind = eta * mf * p[P_LHV] * p[P_ETAC] * ncyl / FOUR_PI - mv[MV_PMEP] * vd_cyl * ncyl / FOUR_PI
             k1, k2, k3 = friction_coefficients(x[X_T_COOL], p)
             sg = smooth_sign(w, p[P_FEPS])
-            tau_fr = (p[P_KFR0] * mv[MV_PG] + k1 + u[U_LOAD]) * sg + k2 * w + k3 * w * abs(w)
+            tau_fr = (p[P_KFR0] * (mv[MV_PG] + mv[MV_PGF] * mf) + k1 + u[U_LOAD]) * sg + k2 * w + k3 * w * abs(w)
             # electrical network (pinion out: no starter current)
             soc = x[X_SOC]
             ocv = battery_ocv(soc, ocv_x, ocv_y)

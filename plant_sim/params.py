@@ -296,14 +296,20 @@ class IntegratorParams:
 class MeanValueParams:
     """Cycle-averaged engine model for long steady running."""
 
-    indicated_efficiency: float = param(0.1, 0.6)
+    efficiency_speed_rpm: tuple[float, ...] = param(0.0, 6000.0)
+    indicated_efficiency: tuple[float, ...] = param(0.1, 0.6)  # map over efficiency_speed_rpm
     pumping_mep_Pa: float = param(0.0, 2e5)
+    fired_gauge_pressure_Pa_per_mg: float = param(0.0, 1e6)  # cycle-mean gauge pressure added by combustion (kfr0 term)
     enter_speed_rpm: float = param(300.0, 3000.0)  # automatic mode: crank -> mean above this with fuel
     exit_speed_rpm: float = param(100.0, 3000.0)  # ... mean -> crank below this (hysteresis)
     min_fuel_mg_per_stroke: float = param(0.0, 100.0)  # ... and crank again when fuel drops under this
 
     def validate(self) -> None:
-        """Hysteresis must be positive."""
+        """Hysteresis must be positive; the efficiency map axes must match."""
+        if len(self.efficiency_speed_rpm) != len(self.indicated_efficiency):
+            raise ConfigError("efficiency_speed_rpm and indicated_efficiency must have the same length")
+        if any(b <= a for a, b in zip(self.efficiency_speed_rpm, self.efficiency_speed_rpm[1:])):
+            raise ConfigError("efficiency_speed_rpm must be strictly increasing")
         if self.exit_speed_rpm >= self.enter_speed_rpm:
             raise ConfigError("exit_speed_rpm must be below enter_speed_rpm")
 

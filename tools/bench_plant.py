@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     result: dict[str, Any] = {
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "processor": platform.processor() or platform.machine()},
         "control_period_s": params.actuators.control_period_s,
-        "integrator": {"method": "RK4 fixed step", "max_step_deg": params.integrator.max_step_deg, "max_step_s": params.integrator.max_step_s},
+        "integrator": {"method": f"{params.integrator.method} fixed step", "max_step_deg": params.integrator.max_step_deg, "max_step_s": params.integrator.max_step_s},
         "targets": {"crank_rtf": 200.0, "key_start_rtf": 100.0},
         "cases": {},
     }
