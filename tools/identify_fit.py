@@ -70,7 +70,14 @@ __all__ = [
 ]
 
 MAX_CORRELATION = 0.95  # |r| above which two parameters are not separated by the data
-MAX_RELATIVE_SE = 0.02  # 1-sigma SE above 2 % of the value: the 95 % interval is wider than the 5 % target
+# A parameter is "determined" when a change of MAX_RESOLUTION (5 %, the accuracy
+# target) - with the other parameters re-adjusted to compensate - would add more
+# misfit than the whole misfit left at the solution.  That is the Jacobian
+# standard error with the residual counted as one error, not m independent ones:
+# the residuals of smoothed, ripple-locked speed traces are far from white, and
+# the white-noise standard error (also reported) was 50-100x smaller than the
+# actual errors on the true machine (measured: JE, kfr0, afr2, JA).
+MAX_RESOLUTION = 0.05
 # The fitted outputs are moving averages over SMOOTH_S: the compression ripple is
 # locked to crank angle, so a model a fraction of a percent slower drifts out of
 # phase with the measured ripple and the raw residual grows with the drift, not
@@ -325,7 +332,8 @@ class Estimate:
     label: str
     default: float
     value: float
-    se: float  # standard error (1 sigma) from the Jacobian
+    se: float  # standard error (1 sigma) from the Jacobian, white-residual assumption
+    resolution: float  # relative change whose compensated effect equals the remaining misfit (see MAX_RESOLUTION)
     true: float | None = None
 
     @property
@@ -427,13 +435,13 @@ class Fitter:
             finally:
                 if pool is not None:
                     pool.shutdown()
-            bad = [e for e in est if e.relative_se > MAX_RELATIVE_SE]
+            bad = [e for e in est if e.resolution > MAX_RESOLUTION]
             if not bad:
                 break
-            worst = max(bad, key=lambda e: e.relative_se)
+            worst = max(bad, key=lambda e: e.resolution)
             fixed_reason[worst.key] = (
-                f"standard error {100 * worst.relative_se:.1f} % of the estimate (> {100 * MAX_RELATIVE_SE:.0f} %): "
-                "the data do not determine it; fixed at its default"
+                f"resolved only to {100 * worst.resolution:.1f} % (> {100 * MAX_RESOLUTION:.0f} %; estimate was {worst.value:.4g}, "
+                f"white-noise SE {100 * worst.relative_se:.2f} %): the data do not determine it; fixed at its default"
             )
             log.info("stage %s: %s", stage.name, fixed_reason[worst.key])
             specs = [s for s in specs if s.key != worst.key]
@@ -492,7 +500,10 @@ class Fitter:
         se = np.sqrt(np.abs(np.diag(cov)))
         d = np.where(se > 0, se, 1.0)
         C = cov / np.outer(d, d)
-        est = [Estimate(s.key, s.label, float(x0[i]), float(x0[i] * res.x[i]), float(x0[i] * se[i])) for i, s in enumerate(specs)]
+        resol = se * math.sqrt(max(m - p, 1)) / np.maximum(np.abs(res.x), 1e-12)  # sqrt(inv(J^T J)_ii) * ||f|| / x_i
+        est = [
+            Estimate(s.key, s.label, float(x0[i]), float(x0[i] * res.x[i]), float(x0[i] * se[i]), float(resol[i])) for i, s in enumerate(specs)
+        ]
         return est, C, 0.5 * float(f @ f), int(res.nfev)
 
 
