@@ -220,6 +220,7 @@ class SupervisorNode:
             battery_current_A=self._value("PLANT_ELEC", "BatteryCurrent", 0.0),
             coolant_temp_C=self._value("ET1", "EngCoolantTemp", math.nan),
             load_demand=self._value("PLANT_MACHINE", "HydraulicDemand", 0.0),
+            pinion_engaged=self._value("PLANT_ELEC", "PinionEngaged", 0.0) > 0.5,
         )
 
     def tick(self, now_s: float | None = None) -> list[can.Message]:

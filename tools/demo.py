@@ -18,7 +18,7 @@ log = logging.getLogger(__name__)
 
 def _demo(args: argparse.Namespace) -> int:
     from tools import start_compare
-    from tools.loop_cli import METHODS, run_scenario_pair, run_start, write_series_csv
+    from tools.loop_cli import METHODS, run_scenario_pair, run_start, to_start_series, write_series_csv
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -27,7 +27,8 @@ def _demo(args: argparse.Namespace) -> int:
     for m in METHODS:
         runs[m] = run_start(m)
         write_series_csv(out / "start" / f"start_{m}.csv", runs[m])
-    files = start_compare.write_comparison(runs, out / "start")
+    start_compare.write_comparison({m: to_start_series(r) for m, r in runs.items()}, out / "start")
+    files = [out / "start" / f"start_compare.{ext}" for ext in ("md", "json", "png")]
     print(f"[2/2] duty cycle {args.scenario}, ESS on and off -> {out / 'scenario'}", flush=True)
     metrics = run_scenario_pair(args.scenario, out / "scenario", trace_path=out / "scenario" / "bus.log")
     lines = [

@@ -49,7 +49,9 @@ def run_start(
     from plant_sim.plant import InitialConditions
     from tools.closed_loop import build, key_start_operator, run_closed_loop
 
-    params = load_plant_params(*plant_config, overrides=plant_overrides)
+    from ess import paths
+
+    params = load_plant_params(paths.config_file("plant"), *plant_config, overrides=plant_overrides)
     pn, sup = build(
         key_start_operator(ambient_temp_C=coolant_C),
         plant_params=params,
@@ -102,18 +104,17 @@ def _cmd_start(args: argparse.Namespace) -> int:
             m, duration_s=args.duration_s, coolant_C=args.coolant_C, soc=args.soc, seed=args.seed, plant_config=tuple(args.plant_config or ())
         )
         write_series_csv(out / f"start_{m}.csv", runs[m])
-    if args.compare:
-        from tools import start_compare
+    from tools import start_compare
 
-        files = start_compare.write_comparison(runs, out)
-        for f in files:
-            print(f)
+    if args.compare:
+        start_compare.write_comparison({m: to_start_series(r) for m, r in runs.items()}, out)
+        print((out / "start_compare.md").read_text())
+        for ext in ("md", "json", "png"):
+            print(out / f"start_compare.{ext}")
     else:
         met = _metrics(runs[args.method])
         (out / f"start_{args.method}.json").write_text(json.dumps(met, indent=2, default=float) + "\n")
-        from tools import start_compare
-
-        start_compare.plot_starts({args.method: runs[args.method]}, out / f"start_{args.method}.png")
+        start_compare.plot_comparison({args.method: to_start_series(runs[args.method])}, out / f"start_{args.method}.png")
         print(json.dumps(met, indent=2, default=float))
     return 0
 

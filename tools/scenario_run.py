@@ -96,9 +96,12 @@ def run_scenario(
     """Run ``scenario`` closed loop; returns the recorded series (every step)."""
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     ini = sc.initial
-    base = load_plant_params(*plant_config)
+    from ess import paths
+
+    files = (paths.config_file("plant"), *plant_config)
+    base = load_plant_params(*files)
     params = load_plant_params(
-        *plant_config,
+        *files,
         overrides={
             "battery.capacity_Ah": base.battery.capacity_Ah * ini.battery_capacity_factor,
             "battery.internal_resistance_ohm": base.battery.internal_resistance_ohm * ini.battery_resistance_factor,
