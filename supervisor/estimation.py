@@ -81,6 +81,10 @@ def _white_jerk_q(dt: float, psd: float) -> np.ndarray:
     )
 
 
+def _inv_1x1(s: np.ndarray) -> np.ndarray:
+    return np.array([[1.0 / s[0, 0]]])
+
+
 class CrankKalman:
     """Kalman filter on [theta, omega, alpha] (rad, rad/s, rad/s^2) from the tooth angle.
 
@@ -96,6 +100,10 @@ class CrankKalman:
         self._floor_var = math.radians(settings.edge_noise_floor_deg) ** 2
         self.kf = KalmanFilter(dim_x=3, dim_z=1)
         self.kf.H = np.array([[1.0, 0.0, 0.0]])
+        # Every update here is scalar (dim_z = 1): invert the 1x1 innovation
+        # covariance directly instead of through numpy.linalg.inv, which costs
+        # ~40 us a call (errstate context + LAPACK) and was a third of the loop.
+        self.kf.inv = _inv_1x1
         self.reset()
 
     def reset(self) -> None:
