@@ -10,6 +10,10 @@ import math
 
 from numba import njit
 
+from plant_sim import _jitcache
+
+_jitcache.invalidate_if_stale()
+
 __all__ = [
     "pressure_rate",
     "wiebe_rate",
@@ -40,7 +44,11 @@ def wiebe_rate(theta: float, theta0: float, dtheta: float, a: float, m: float) -
     if theta <= theta0:
         return 0.0
     x = (theta - theta0) / dtheta
-    return a * (m + 1.0) / dtheta * x**m * math.exp(-a * x ** (m + 1.0))
+    xm = math.exp(m * math.log(x))  # x^m
+    y = a * xm * x  # a x^(m+1)
+    if y > 40.0:  # burnt out: the rate is below exp(-40) of its scale
+        return 0.0
+    return a * (m + 1.0) / dtheta * xm * math.exp(-y)
 
 
 @njit(cache=True, error_model="numpy")

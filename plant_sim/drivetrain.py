@@ -8,6 +8,10 @@ from __future__ import annotations
 
 from numba import njit
 
+from plant_sim import _jitcache
+
+_jitcache.invalidate_if_stale()
+
 __all__ = [
     "PINION_OUT",
     "PINION_MESHING",
@@ -90,12 +94,16 @@ def ess_torque_target(
 ) -> float:
     """Torque the ESS motor can deliver: command limited by torque, power, DC current and speed.
 
+    Above 95 % of ``n_max`` the available torque falls linearly to 0 at ``n_max``.
+
     DC power ``(tau*w + R (tau/kt)^2)/eta <= i_lim * V`` is solved for tau.
     """
     tau = min(max(cmd, 0.0), tau_max)
     w = max(omega, 0.0)
     if w >= n_max:
         return 0.0
+    if w > 0.95 * n_max:  # speed limit: torque tapers to 0 over the last 5 % (no chatter at n_max)
+        tau = min(tau, tau_max * (n_max - w) / (0.05 * n_max))
     if w > 1.0:
         tau = min(tau, p_max / w)
     a = r_w / (kt * kt)

@@ -7,6 +7,10 @@ import math
 import numpy as np
 from numba import njit
 
+from plant_sim import _jitcache
+
+_jitcache.invalidate_if_stale()
+
 __all__ = [
     "interp",
     "battery_ocv",

@@ -11,6 +11,10 @@ import math
 
 from numba import njit
 
+from plant_sim import _jitcache
+
+_jitcache.invalidate_if_stale()
+
 __all__ = [
     "crank_lever",
     "piston_position",

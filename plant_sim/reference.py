@@ -164,6 +164,7 @@ def solve_reference(params: PlantParams, run: RecordedRun, rtol: float = 1e-9) -
                 g_stop.terminal = True  # type: ignore[attr-defined]
                 evs.append(g_stop)
                 kinds.append(("stop", 0, ""))
+            w_sat = p[core.P_SSAT] if u[core.U_MODE] < 0.5 else p[core.P_ENMAX]
             if aux[core.A_PINION] == PINION_ENGAGED:
                 if aux[core.A_LOCKED] > 0.5:
 
@@ -174,9 +175,19 @@ def solve_reference(params: PlantParams, run: RecordedRun, rtol: float = 1e-9) -
                     g_free.direction = -1  # type: ignore[attr-defined]
                     evs.append(g_free)
                     kinds.append(("free", 0, ""))
+
+                    def g_sat(_t: float, yy: np.ndarray) -> float:  # eq. (9): omega_S >= omega_S_sat
+                        return yy[core.X_OMEGA_S] - w_sat
+
+                    g_sat.terminal = True  # type: ignore[attr-defined]
+                    g_sat.direction = 1  # type: ignore[attr-defined]
+                    evs.append(g_sat)
+                    kinds.append(("free", 0, ""))
                 else:
 
                     def g_lock(_t: float, yy: np.ndarray) -> float:
+                        if yy[core.X_OMEGA_S] >= w_sat:  # eq. (9): no lock above saturation
+                            return -1.0
                         return yy[core.X_OMEGA_S] - rg * yy[core.X_OMEGA] + p[core.P_LOCKTOL]
 
                     g_lock.terminal = True  # type: ignore[attr-defined]
