@@ -791,15 +791,15 @@ def _check_breakaway(x: np.ndarray, aux: np.ndarray, out: np.ndarray) -> bool:
 
 @njit(cache=True, error_model="numpy")
 def _angle_event_fraction(th0: float, th1: float, p: np.ndarray, offs: np.ndarray, inj: bool) -> float:
-    """Fraction of the sub-step th0 -> th1 at which the first IVC/EVO/SOI is crossed (2.0: none)."""
+    """Fraction of the sub-step th0 -> th1 at which the first EVO or SOI is crossed (2.0: none)."""
     if th1 == th0:
         return 2.0
     best = 2.0
     for c in range(offs.shape[0]):
-        for k in range(3):
+        # IVC needs no split: close_cylinder compresses the trapped charge to the sub-step end
+        # in closed form (exact without heat loss); EVO and SOI change the work and the burn
+        for k in range(2):
             if k == 0:
-                ref = offs[c] + p[P_IVC]
-            elif k == 1:
                 ref = offs[c] + p[P_EVO]
             else:
                 if not inj:
@@ -908,7 +908,7 @@ def advance(
         for i in range(n):
             x_old[i] = x[i]
         _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h, order, k1, k2, k3, k4, xt)
-        # an angle event (IVC, EVO, SOI) inside the sub-step: redo it in two parts split at the
+        # an angle event (EVO, SOI) inside the sub-step: redo it in two parts split at the
         # event (its fraction from linear interpolation of the angle), so that the valve opens
         # or the fuel is latched at the event angle, not up to one sub-step late
         f = _angle_event_fraction(x_old[X_THETA], x[X_THETA], p, offs, u[U_INJ] > 0.5)

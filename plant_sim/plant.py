@@ -234,18 +234,20 @@ class Plant:
         core.rhs(self._x, self._u, *self._arrays(), self._aux, self._cyl, dx, self._out)
 
     def _fill_inputs(self, cmd: ActuatorCommand, inp: PlantInputs) -> None:
-        u = self._u
-        u[core.U_SOLENOID] = 1.0 if cmd.solenoid else 0.0
-        u[core.U_MODE] = 0.0 if cmd.starter_mode == "battery" else 1.0
-        u[core.U_TAU_CMD] = cmd.starter_torque_cmd_Nm
-        u[core.U_INJ] = 1.0 if cmd.injection_enable else 0.0
-        u[core.U_FUEL] = max(cmd.fuel_mass_mg_per_stroke, 0.0) * 1e-6
-        u[core.U_LOAD] = max(inp.load_torque_Nm, 0.0)
-        u[core.U_ALT_EN] = 1.0 if inp.alternator_enable else 0.0
-        u[core.U_VREF] = inp.alternator_vref_V
-        u[core.U_T_AMB] = inp.ambient_temp_C
-        u[core.U_I_LOAD] = inp.electrical_load_A
-        u[core.U_BELT] = 1.0 if inp.belt_connected else 0.0
+        # one slice assignment in core.U_* order (11 numpy item writes cost ~1.5 us a period)
+        self._u[:] = (
+            1.0 if cmd.solenoid else 0.0,  # U_SOLENOID
+            0.0 if cmd.starter_mode == "battery" else 1.0,  # U_MODE
+            cmd.starter_torque_cmd_Nm,  # U_TAU_CMD
+            1.0 if cmd.injection_enable else 0.0,  # U_INJ
+            max(cmd.fuel_mass_mg_per_stroke, 0.0) * 1e-6,  # U_FUEL [kg]
+            max(inp.load_torque_Nm, 0.0),  # U_LOAD
+            1.0 if inp.alternator_enable else 0.0,  # U_ALT_EN
+            inp.alternator_vref_V,  # U_VREF
+            inp.ambient_temp_C,  # U_T_AMB
+            inp.electrical_load_A,  # U_I_LOAD
+            1.0 if inp.belt_connected else 0.0,  # U_BELT
+        )
 
     # ------------------------------------------------------------------ public API
     @property

@@ -78,7 +78,7 @@ class KeyStartDriver:
         fuel = 0.0
         if inject:
             droop = ol.idle_fuel_mg_per_stroke + ol.governor_droop_mg_per_rpm * (ol.idle_speed_rpm - n)
-            fuel = float(np.clip(droop, 0.0, ol.start_fuel_mg_per_stroke))
+            fuel = min(max(droop, 0.0), ol.start_fuel_mg_per_stroke)
         return ActuatorCommand(
             solenoid=key, starter_mode="battery", starter_torque_cmd_Nm=0.0, injection_enable=inject, fuel_mass_mg_per_stroke=fuel
         )
