@@ -5,7 +5,9 @@ sensor readings and the open-loop driver in the loop):
 
 * (a) starter-only cranking: ``--case crank``, the ESS motor at a fixed torque, 3 s;
 * (a') conventional starter cranking without injection (battery starter), 3 s;
-* (b) a 15 s conventional start to idle with combustion (``--case key-start``).
+* (b) a 15 s conventional start to idle with combustion (``--case key-start``),
+  crank-angle resolved throughout, and the same with ``resolution="auto"``
+  (mean-value model once the engine runs steadily; information only).
 
 Each figure is the best of ``--repeat`` runs (the machine is shared).  The
 reference integrates the same run (same commands per period) with
@@ -41,8 +43,8 @@ def _drive(params: PlantParams, case: str, duration_s: float) -> tuple[float, li
     """One timed run; returns (wall seconds, commands issued, final true speed rpm)."""
     dt = params.actuators.control_period_s
     inp = PlantInputs()
-    plant = Plant(params, seed=0)
-    if case == "key-start":
+    plant = Plant(params, seed=0, resolution="auto" if case == "key-start-auto" else "crank")
+    if case in ("key-start", "key-start-auto"):
         driver = KeyStartDriver(params)
     elif case == "crank":
         c = ActuatorCommand(True, "torque", params.openloop.crank_torque_Nm, False, 0.0)
@@ -78,7 +80,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     }
     cases = (("crank", "a: starter-only cranking, ESS motor at fixed torque", 3.0),
              ("battery-crank", "a': conventional starter cranking, no injection", 3.0),
-             ("key-start", "b: conventional start to idle with combustion", 15.0))
+             ("key-start", "b: conventional start to idle with combustion", 15.0),
+             ("key-start-auto", "b with resolution='auto': mean-value model once running steadily above 700 rpm", 15.0))
     for case, what, duration in cases:
         walls = []
         cmds: list[ActuatorCommand] = []
@@ -95,13 +98,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "real_time_factor": round(duration / best, 1),
             "final_speed_rpm": round(final, 1),
         }
-        if with_ref:
+        if with_ref and case != "key-start-auto":
             ic = InitialConditions()
             rec = record_run(Plant(params, seed=0, initial=ic), cmds, PlantInputs(), params.actuators.control_period_s, ic)
             t0 = time.perf_counter()
             _, n_ref = solve_reference(params, rec)
             ref_wall = time.perf_counter() - t0
             err = np.abs(rec.speed_rpm - n_ref)
+            early = rec.t_s <= 3.0
             entry["reference"] = {
                 "method": "solve_ivp DOP853 rtol 1e-9, events root-found",
                 "wall_s": round(ref_wall, 3),
@@ -109,6 +113,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 "speed_up": round(ref_wall / best, 1),
                 "max_speed_error_rpm": round(float(err.max()), 4),
                 "max_speed_error_pct_of_mean": round(float(100 * err.max() / max(np.mean(np.abs(n_ref)), 1e-9)), 4),
+                "max_speed_error_first_3s_rpm": round(float(err[early].max()), 4),
             }
         result["cases"][case] = entry
     return result
