@@ -102,12 +102,17 @@ def process_config_path() -> Path:
     return paths.config_file("process")
 
 
+def _in_table(table: str, overrides: dict[str, Any] | None) -> dict[str, Any] | None:
+    # ess.config.load applies overrides to the merged files before it takes the table
+    return {f"{table}.{k}": v for k, v in overrides.items()} if overrides else None
+
+
 def load_plant_loop_params(*files: str | Path, overrides: dict[str, Any] | None = None) -> PlantLoopParams:
-    return load(PlantLoopParams, *(files or (process_config_path(),)), table="plant", overrides=overrides)
+    return load(PlantLoopParams, *(files or (process_config_path(),)), table="plant", overrides=_in_table("plant", overrides))
 
 
 def load_operator_params(*files: str | Path, overrides: dict[str, Any] | None = None) -> OperatorParams:
-    return load(OperatorParams, *(files or (process_config_path(),)), table="operator", overrides=overrides)
+    return load(OperatorParams, *(files or (process_config_path(),)), table="operator", overrides=_in_table("operator", overrides))
 
 
 # --------------------------------------------------------------------------- scripted operators
@@ -359,6 +364,7 @@ class PlantLoop:
         self.rtt_s: list[float] = []
         self.echo_lag: dict[int, int] = {}
         self._t_crank_sent = 0.0
+        self.last_command_step: int | None = None  # the step that last executed a fresh command
         self._prev: dict[str, Any] = {}
         self.wall_s = 0.0
 
@@ -484,6 +490,8 @@ class PlantLoop:
                 break
             if k == 1:
                 t_start = time.perf_counter()  # the first answer includes the supervisor's warm-up
+            if node.command_pending:
+                self.last_command_step = node.step_k + 1
             frames = node.step()
             self._send(frames)
             self._observe(k)
@@ -504,6 +512,8 @@ class PlantLoop:
                 self.overruns += 1
                 if late > 10 * dt:  # far behind (debugger, suspended): re-anchor instead of racing
                     t_next = time.perf_counter()
+            if node.command_pending:
+                self.last_command_step = node.step_k + 1
             frames = node.step()
             self._send(frames)
             self._observe(k)
@@ -536,6 +546,9 @@ class PlantLoop:
             "rx_accepted": dict(node.rx.accepted),
             "rx_rejected": node.rx.rejected_by_reason(),
             "rx_ignored": node.rx.ignored,
+            "last_command_step": self.last_command_step,
+            "control_period_s": node.dt,
+            "watchdog_periods": node.plant.params.actuators.watchdog_periods,
             "watchdog_tripped_at_end": bool(node.last_readings.watchdog_tripped) if node.last_readings else None,
             "events": self.events,
             "rss_kB": self.rss,

@@ -64,7 +64,7 @@ class SupervisorLoopParams:
 
 
 def load_supervisor_loop_params(*files: str | Path, overrides: dict[str, Any] | None = None) -> SupervisorLoopParams:
-    return load(SupervisorLoopParams, *(files or (paths.config_file("process"),)), table="supervisor", overrides=overrides)
+    return load(SupervisorLoopParams, *(files or (paths.config_file("process"),)), table="supervisor", overrides={f"supervisor.{k}": v for k, v in (overrides or {}).items()} or None)
 
 
 def _raise_receive_buffer(bus: can.BusABC, nbytes: int) -> None:
@@ -157,6 +157,8 @@ class SupervisorLoop:
         self._own_ids = frozenset(md.frame_id for md in codec.by_name.values() if md.sender == "SUPERVISOR")
         self._plant_ids = frozenset(md.frame_id for md in codec.by_name.values() if md.sender == "PLANT")
         self._cmd_id = codec.by_name["SUP_ENGINE_CMD"].frame_id
+        self._status_id = codec.by_name["SUP_ESS_STATUS"].frame_id
+        self.status_sent_stale = 0
         self.ticks = 0
         self.silent_ticks = 0
         self.hellos = 0
@@ -179,7 +181,10 @@ class SupervisorLoop:
     def _send(self, frames: list[can.Message]) -> None:
         # SUP_ENGINE_CMD closes the supervisor's step: send it last
         frames = sorted(frames, key=lambda f: f.arbitration_id == self._cmd_id)
+        rec = self.node.last
         for f in frames:
+            if f.arbitration_id == self._status_id and rec is not None and rec.stale:
+                self.status_sent_stale += 1  # this SUP_ESS_STATUS carries InputsStale = 1
             try:
                 self.bus.send(f)
                 self.frames_sent += 1
@@ -306,6 +311,7 @@ class SupervisorLoop:
             "rx_ignored": node.rx.ignored,
             "latency": _percentiles_us(self.latency_s),
             "first_stale": self.first_stale,
+            "status_frames_inputs_stale": self.status_sent_stale,
             "starter_commanded_while_stale": self.starter_while_stale,
             "fuel_commanded_while_stale": self.fuel_while_stale,
             "ess_transitions": self.ess_transitions,
