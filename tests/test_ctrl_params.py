@@ -70,10 +70,11 @@ def test_machine_model_matches_plant_nominal() -> None:
     assert p.friction.kfr3_a_Nms2_per_rad2 == pp.friction.afr3_Nm_s2_per_rad2
     assert p.driveline.ring_gear_ratio == pp.gear.ratio
     assert p.driveline.belt_ratio == pp.belt.ratio
-    assert p.battery.capacity_Ah == pp.battery.capacity_Ah
+    # the supervisor models the pack: n identical batteries in parallel
+    assert p.battery.capacity_Ah == pp.battery.capacity_Ah * pp.battery.parallel_count
     assert p.battery.soc_points == pp.battery.ocv_soc
     assert p.battery.ocv_V == pp.battery.ocv_V
-    assert p.battery.internal_resistance_ohm == pp.battery.internal_resistance_ohm
+    assert p.battery.internal_resistance_ohm == pytest.approx(pp.battery.internal_resistance_ohm / pp.battery.parallel_count)
     assert p.starter.torque_max_Nm == pp.ess_starter.max_torque_Nm
     assert p.starter.torque_constant_Nm_per_A == pp.ess_starter.torque_constant_Nm_per_A
     assert p.starter.current_limit_A == pp.ess_starter.dc_current_limit_A
