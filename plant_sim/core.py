@@ -467,7 +467,39 @@ def rhs(
     v_bus = ocv - rb * i_fixed
     i_ess = 0.0
     i_alt = 0.0
-    for _ in range(4):  # algebraic loop alternator regulator <-> ESS power draw; converges in 2-3
+    solved = False
+    if not battery_mode:
+        # closed form for the usual cranking case: alternator at full field (bus below Vref - band)
+        # and the battery discharging; the DC power P(tau) meets V = V1 - R P / V
+        w_pos = max(ws, 0.0)
+        tau_req = min(x[X_TAU_ESS], p[P_ETMAX])
+        if w_pos > 1.0:
+            tau_req = min(tau_req, p[P_EPMAX] / w_pos)
+        if w_pos >= p[P_ENMAX]:
+            tau_req = 0.0
+        tau_req = max(tau_req, 0.0)
+        v1 = ocv - rb * (i_fixed - i_amax)
+        pm = tau_req * ws + p[P_ERW] * (tau_req / p[P_EKT]) ** 2
+        if pm >= 0.0:
+            p_req = pm / p[P_EETA]
+            disc = v1 * v1 - 4.0 * rb * p_req
+            if disc >= 0.0:
+                v_u = 0.5 * (v1 + math.sqrt(disc))
+                i_u = p_req / max(v_u, 1.0)
+                if i_u <= p[P_EILIM]:
+                    v_try, i_try, t_try = v_u, i_u, tau_req
+                else:  # the inverter's DC current limit binds
+                    v_try = v1 - rb * p[P_EILIM]
+                    i_try = p[P_EILIM]
+                    t_try = min(
+                        tau_req,
+                        ess_torque_target(1e9, ws, v_try, p[P_ETMAX], p[P_EPMAX], p[P_EILIM], p[P_EKT], p[P_ERW], p[P_EETA], 1e9),
+                    )
+                alt_saturated = i_amax <= 0.0 or v_try <= u[U_VREF] - p[P_ABAND]
+                if alt_saturated and i_fixed + i_try - i_amax >= 0.0:
+                    v_bus, i_ess, i_alt, tau_ess = v_try, i_try, i_amax, t_try
+                    solved = True
+    for _ in range(0 if solved else 4):  # general case: fixed-point iteration regulator <-> ESS power
         p_ess = 0.0
         if not battery_mode:
             # the inverter limits its DC current instantly; the torque lag acts below that limit
