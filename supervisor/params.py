@@ -137,6 +137,9 @@ class ProfileDesign:
     accel_max_rad_s2: float = param(1.0, 5000.0)
     jerk_time_s: float = param(0.0, 2.0)
     hold_error_rpm: float = param(1.0, 1000.0, doc="profile clock slows above this lag and stops at twice it")
+    envelope_fraction: float = param(
+        0.05, 1.0, doc="the profile's acceleration stays below this fraction of what the motor's torque and power limits leave after eq. (42)'s steady load"
+    )
 
 
 @dataclass(frozen=True)
@@ -200,6 +203,7 @@ class StarterLimits:
     torque_constant_Nm_per_A: float = param(1.0e-3, 10.0, doc="ESS motor k_tau, eq. (38)")
     power_max_W: float = param(100.0, 1.0e5, doc="ESS motor mechanical power limit: torque <= P / omega_motor")
     current_limit_A: float = param(1.0, 5000.0)
+    torque_time_constant_s: float = param(0.0, 0.1, doc="ESS motor torque lag (first order); the inverse model's angle terms lead by it")
     battery_voltage_min_V: float = param(1.0, 100.0)
     voltage_margin_V: float = param(0.01, 10.0, doc="torque limit derates linearly over this margin above the minimum")
     battery_low_time_max_s: float = param(0.0, 5.0, doc="voltage below the minimum longer than this fails the start")

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -280,6 +281,17 @@ def _cycle_mean_terms(p: ControllerParams) -> tuple[float, float]:
     return tind / n, psum / n
 
 
+def _pulse_range(p: ControllerParams, cycle_means: tuple[float, float]) -> tuple[float, float]:
+    """(min, max) over the cycle of eq. (42)'s compression pulse around its cycle mean [N m at the starter].
+
+    Steady motored pressures; the speed and acceleration terms cancel in the
+    difference, so one sweep at rest gives the range at every speed.
+    """
+    mean = inverse_model(math.nan, 0.0, 0.0, 25.0, p, cycle_means=cycle_means).tau_S_Nm
+    pulses = [inverse_model(0.5 * k, 0.0, 0.0, 25.0, p).tau_S_Nm - mean for k in range(1440)]
+    return min(min(pulses), -1e-6), max(max(pulses), 1e-6)
+
+
 def inverse_model(
     theta_deg: float,
     omega_rad_s: float,
@@ -486,15 +498,58 @@ class SpeedProfile:
     ``accel_max_rad_s2`` and ramps down over ``jerk_time_s``, so speed and
     acceleration are continuous and the jerk is bounded by a / t_j.  A rise
     shorter than 2 ramps lowers the peak acceleration to dw / t_j.
+
+    With ``accel_cap`` (a function of speed, rad/s -> rad/s^2) the profile is
+    also kept inside that envelope - the acceleration the starter can actually
+    give at each speed (:meth:`StartManager.acceleration_envelope`) - so the
+    reference never asks for more than the motor has and the controllers track
+    it instead of riding the motor's limits.  That profile is integrated once
+    at construction on a ``grid_s`` grid: ``a = min(a_prev + j h, a_max,
+    accel_cap(w), sqrt(2 j (w_target - w)))`` with ``j = a_max / t_j``; the last
+    term is the jerk-limited arrival (it reaches ``w_target`` with zero
+    acceleration at jerk exactly ``j``).
     """
 
-    def __init__(self, design: ProfileDesign, w0: float, w_target: float) -> None:
+    def __init__(
+        self,
+        design: ProfileDesign,
+        w0: float,
+        w_target: float,
+        accel_cap: Callable[[float], float] | None = None,
+        grid_s: float = 1.0e-3,
+    ) -> None:
         self.w0, self.wf = w0, w_target
         dw = max(w_target - w0, 0.0)
         tj = design.jerk_time_s
         a = design.accel_max_rad_s2 if tj <= 0.0 else min(design.accel_max_rad_s2, dw / tj if tj > 0 else math.inf)
         self.a, self.tj = a, tj
         self.duration_s = 0.0 if dw == 0.0 else dw / a + tj
+        self._grid: tuple[list[float], list[float], list[float]] | None = None
+        if accel_cap is not None and dw > 0.0:
+            self._grid = self._integrate(design, accel_cap, grid_s)
+            self.duration_s = self._grid[0][-1]
+            self.a = max(self._grid[2])
+
+    def _integrate(self, design: ProfileDesign, cap: Callable[[float], float], h: float) -> tuple[list[float], list[float], list[float]]:
+        a_max = design.accel_max_rad_s2
+        j = a_max / design.jerk_time_s if design.jerk_time_s > 0.0 else math.inf
+        ts, ws, as_ = [0.0], [self.w0], [0.0]
+        w, acc, t = self.w0, 0.0, 0.0
+        while self.wf - w > 1e-9:
+            c = cap(w)
+            if c <= 0.0:
+                raise ValueError(f"speed profile: the starter cannot accelerate the crank at {w / _RPM:.0f} rpm (envelope {c:.1f} rad/s^2)")
+            acc = min(acc + j * h, a_max, c, math.sqrt(2.0 * j * (self.wf - w)) if math.isfinite(j) else math.inf)
+            w = min(w + acc * h, self.wf)
+            t += h
+            if self.wf - w <= 1e-9:
+                w, acc = self.wf, 0.0
+            ts.append(t)
+            ws.append(w)
+            as_.append(acc)
+            if t > 60.0:
+                raise ValueError("speed profile: no arrival within 60 s")
+        return ts, ws, as_
 
     def __call__(self, tau: float) -> tuple[float, float]:
         """(desired speed, desired acceleration) at profile time ``tau`` [s]."""
@@ -503,6 +558,12 @@ class SpeedProfile:
             return (self.w0 if T > 0.0 else self.wf), 0.0
         if tau >= T:
             return self.wf, 0.0
+        if self._grid is not None:
+            ts, ws, as_ = self._grid
+            h = ts[1]
+            k = min(int(tau / h), len(ts) - 2)
+            f = (tau - ts[k]) / h
+            return ws[k] + f * (ws[k + 1] - ws[k]), as_[k] + f * (as_[k + 1] - as_[k])
         if tj <= 0.0:
             return self.w0 + a * tau, a
         if tau < tj:
@@ -582,6 +643,7 @@ class StartManager:
         self.pi = AdaptivePI(params.adaptive)
         self.pid = InjectionPid(params.pid, params.fuel_map)
         self._cycle_means = _cycle_mean_terms(params)
+        self._pulse_min_Nm, self._pulse_max_Nm = _pulse_range(params, self._cycle_means)
         self.phase: Phase = "idle"
         self.reason = ""
         self.speed_cmd_rpm = params.speeds.target_idle_rpm
@@ -648,6 +710,26 @@ class StartManager:
             cmd = self._ess_start(meas, est, t, dt)
         self._update_band(meas, t, dt)
         return cmd
+
+    def acceleration_envelope(self, omega_rad_s: float) -> float:
+        """Crank acceleration the profile may ask for at ``omega_rad_s`` [rad/s^2].
+
+        ``envelope_fraction`` x (starter torque available at that speed - the
+        torque eq. (42) needs to hold the speed, cycle-mean compression) x RG / J,
+        with the available torque the smaller of the motor's torque limit and
+        its power limit ``P / omega_motor``.  The remaining fraction is the
+        headroom the feedback and the compression feed-forward work in (and
+        what covers a machine heavier or stiffer than the model, with the
+        profile clock).  The battery-side current limit is not in it: with the
+        rating in config/plant.toml it binds only at high current on a weak
+        battery, where the profile clock slows the reference instead.
+        """
+        st, rg = self.p.starter, self.p.driveline.ring_gear_ratio
+        w = max(omega_rad_s, 0.0)
+        avail = st.torque_max_Nm if w <= 0.0 else min(st.torque_max_Nm, st.power_max_W / (w * rg))
+        temp = self._temp_at_start if math.isfinite(self._temp_at_start) else 25.0
+        hold = inverse_model(math.nan, w, 0.0, temp, self.p, cycle_means=self._cycle_means).tau_S_Nm
+        return self.p.profile.envelope_fraction * (avail - hold) * rg / self.p.crank_inertia_kgm2(pinion_engaged=True)
 
     # ------------------------------------------------------------ internals
 
@@ -800,7 +882,7 @@ class StartManager:
             if not engaged:  # wait for the pinion before applying torque
                 self.telemetry = StartTelemetry(t, self.phase, omega_est_rad_s=w_est)
                 return EngineCommand(True, "torque", 0.0, False, 0.0)
-            self._profile = SpeedProfile(self.p.profile, max(w_est, 0.0), w_target)
+            self._profile = SpeedProfile(self.p.profile, max(w_est, 0.0), w_target, accel_cap=self.acceleration_envelope)
             self._tau_profile = 0.0
         # Profile clock: slows when the engine lags (torque or current limited), stops at 2x.
         w_des_now, _ = self._profile(self._tau_profile)
@@ -831,12 +913,25 @@ class StartManager:
         use_ff = self.method in ("proposed", "inverse-only")
         use_pi = self.method in ("proposed", "pi-only")
         theta = est.theta_deg if est.synced else math.nan
-        pressures = self._track_cylinders(theta, meas, dt)
-        ff = (
-            inverse_model(theta, w_est, a_des, self._temp_at_start, self.p, cycle_means=self._cycle_means, pressures_Pa=pressures).tau_S_Nm
-            if use_ff
-            else 0.0
-        )
+        self._track_cylinders(theta, meas, dt)
+        # The command computed now acts through the zero-order hold (half a period
+        # late on average) and the motor's first-order torque lag, so the
+        # angle-dependent terms of eq. (42) are evaluated where the crank will
+        # be when the torque arrives.  Without this lead the compression
+        # feed-forward lags the pulse it cancels by ~30 deg at 850 rpm.
+        theta_ff = theta
+        if math.isfinite(theta):
+            lead_s = 0.5 * dt + self.p.starter.torque_time_constant_s
+            theta_ff = (theta + math.degrees(max(w_est, 0.0)) * lead_s) % 720.0
+        pressures = self.cylinders.pressures_Pa(theta_ff) if math.isfinite(theta_ff) and self.cylinders.from_rest else None
+        ff_mean = ff_pulse = 0.0
+        if use_ff:
+            # eq. (42) split into its cycle mean (friction, inertia, mean compression work)
+            # and the compression pulse around it (zero without sync)
+            ff_mean = inverse_model(math.nan, w_est, a_des, self._temp_at_start, self.p, cycle_means=self._cycle_means).tau_S_Nm
+            if math.isfinite(theta_ff):
+                full = inverse_model(theta_ff, w_est, a_des, self._temp_at_start, self.p, cycle_means=self._cycle_means, pressures_Pa=pressures)
+                ff_pulse = full.tau_S_Nm - ff_mean
         lim = self._torque_limit(meas, dt) * ramp
         e = w_des - w_est
         tau_c = 0.0
@@ -844,9 +939,20 @@ class StartManager:
         if use_pi:
             step = self.pi.step(e, w_est, dt, hold_integral_sign=self._sat)
             tau_c = step.u_Nm
-        raw = ff + tau_c
+        u0 = ff_mean + tau_c
+        # The compression pulse (about +-20 N m at the motor) is larger than the
+        # motor's range; clipped at 0 and at the limit it would lose mean torque
+        # on one side (and the integrator would wind up making it good).  So it
+        # is scaled, over the whole cycle, to the headroom the mean command
+        # leaves on both sides: the mean is kept and as much of the pulse is
+        # cancelled as the motor can.
+        k = 0.0
+        if ff_pulse != 0.0:
+            k = min(max(min((lim - u0) / self._pulse_max_Nm, u0 / -self._pulse_min_Nm), 0.0), 1.0)
+        ff = ff_mean + k * ff_pulse
+        raw = u0 + k * ff_pulse
         cmd = min(max(raw, 0.0), lim)
-        self._sat = 1 if raw > lim else (-1 if raw < 0.0 else 0)
+        self._sat = 1 if u0 >= lim else (-1 if u0 <= 0.0 else 0)
         if use_pi:
             self.pi.record_applied(cmd)
         self._last_cmd_Nm = cmd

@@ -78,6 +78,7 @@ def test_machine_model_matches_plant_nominal() -> None:
     assert p.starter.torque_max_Nm == pp.ess_starter.max_torque_Nm
     assert p.starter.torque_constant_Nm_per_A == pp.ess_starter.torque_constant_Nm_per_A
     assert p.starter.current_limit_A == pp.ess_starter.dc_current_limit_A
+    assert p.starter.torque_time_constant_s == pp.ess_starter.torque_time_constant_s
     # 60-2 wheel: last tooth before the gap = first tooth after it - (missing + 1) pitches
     pitch = 360.0 / pp.sensors.tooth_count
     assert p.crank_kf.tooth_pitch_deg == pitch
