@@ -81,9 +81,12 @@ def test_stop_start_cycle_on_vcan0_recorded_by_candump(tmp_path):
         subprocess.run(["sh", str(SCRIPT), str(out), sys.executable], timeout=600, check=False)
     else:
         env = {**os.environ, "PATH": f"{Path(sys.executable).parent}:{os.environ.get('PATH', '')}"}
+        cache = tmp_path / "numba"
+        warm_env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "NUMBA_CPU_NAME": "generic"}
+        subprocess.run([sys.executable, str(HERE / "vcan" / "warm_cache.py")], env=warm_env, check=True, timeout=600)
         cmd = [
             _vng(), "--disable-kvm", "--run", _kernel(), "--memory", "2G", "--cpus", "2",
-            "--rwdir", str(tmp_path), "--exec", f"sh {SCRIPT} {out} {sys.executable}",
+            "--rwdir", str(tmp_path), "--exec", f"sh {SCRIPT} {out} {sys.executable} {cache}",
         ]  # fmt: skip
         r = subprocess.run(cmd, timeout=900, capture_output=True, text=True, env=env)
         (tmp_path / "vng.log").write_text(r.stdout + r.stderr)

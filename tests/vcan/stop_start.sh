@@ -1,11 +1,16 @@
 #!/bin/sh
 # The vcan tier: run inside a virtme-ng VM (or on a host whose kernel has vcan) as root.
-#   sh tests/vcan/stop_start.sh OUTDIR PYTHON
+#   sh tests/vcan/stop_start.sh OUTDIR PYTHON [NUMBA_CACHE_DIR]
+# With NUMBA_CACHE_DIR the numba kernels are loaded from there, built for a generic CPU by
+# tests/vcan/warm_cache.py on the host (the emulated CPU differs from the host's).
 # Sets up vcan0, records `candump -L vcan0` while the supervisor and the plant run a full
 # stop-start cycle in lockstep on socketcan vcan0; tests/test_procs_vcan.py decodes the log.
 set -u
 OUT=$1
 PY=$2
+if [ -n "${3:-}" ]; then
+  export NUMBA_CACHE_DIR=$3 NUMBA_CPU_NAME=generic
+fi
 HERE=$(cd "$(dirname "$0")" && pwd)
 REPO=$(cd "$HERE/../.." && pwd)
 cd "$REPO"
