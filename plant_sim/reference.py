@@ -129,10 +129,11 @@ def solve_reference(params: PlantParams, run: RecordedRun, rtol: float = 1e-9) -
             aux[core.A_PINION] = 1
         t_end = t + dt
         guard = 0
+        hits: list[tuple[str, int, str]] = []
         while t < t_end - 1e-12:
             guard += 1
             if guard > 10000:
-                raise RuntimeError("reference: too many events in one period")
+                raise RuntimeError(f"reference: too many events in one period at t = {t:.6f} s, last {hits[-5:]}")
             seg_end = t_end
             if aux[core.A_PINION] == 1 and mesh_queue and mesh_queue[0] <= t_end + 1e-12:
                 seg_end = max(min(seg_end, mesh_queue[0]), t)
@@ -146,6 +147,8 @@ def solve_reference(params: PlantParams, run: RecordedRun, rtol: float = 1e-9) -
             if stuck:
                 if abs(out[core.O_TAU_DRIVE]) > out[core.O_TAU_STATIC]:
                     aux[core.A_STUCK] = 0.0
+                    y = y + 1e-9 * m.f(t, y)
+                    t += 1e-9
                     continue
 
                 def g_break(_t: float, yy: np.ndarray) -> float:
@@ -229,6 +232,7 @@ def solve_reference(params: PlantParams, run: RecordedRun, rtol: float = 1e-9) -
                         aux[core.A_LOCKED] = 1.0
                 continue
             what, c, kind = hit
+            hits.append(hit)
             if what == "angle":
                 ph = core.cycle_position(y[core.X_THETA], offs[c])
                 forward = y[core.X_OMEGA] >= 0.0
@@ -254,6 +258,9 @@ def solve_reference(params: PlantParams, run: RecordedRun, rtol: float = 1e-9) -
                 _ = ph
             elif what == "break":
                 aux[core.A_STUCK] = 0.0
+                # move just past the breakaway so omega = 0 is not found again as a stop
+                y = y + 1e-9 * m.f(t, y)
+                t += 1e-9
             elif what == "stop":
                 o = m.outputs(y)
                 if abs(o[core.O_TAU_DRIVE]) <= o[core.O_TAU_STATIC]:
