@@ -392,7 +392,7 @@ class PlantLoop:
         if isinstance(r, Decoded) and r.name == "SUP_ENGINE_CMD":
             lag = (self.node.step_k - int(r.signals["StepEcho"])) & 0xFFFF
             self.echo_lag[lag] = self.echo_lag.get(lag, 0) + 1
-            if lag == 0:
+            if lag == 0 and len(self.rtt_s) < 100_000:  # bounded: a soak must not grow
                 self.rtt_s.append(time.perf_counter() - self._t_crank_sent)
         elif r is None:
             pass

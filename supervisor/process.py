@@ -142,7 +142,7 @@ class SupervisorLoop:
         rx_drop_frac: float = 0.0,
         seed: int = 1,
         stop: StopFlag | None = None,
-        keep_latency: int = 2_000_000,
+        keep_latency: int = 100_000,
     ) -> None:
         self.node = node
         self.bus = bus
