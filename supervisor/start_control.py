@@ -539,11 +539,19 @@ class SpeedProfile:
             c = cap(w)
             if c <= 0.0:
                 raise ValueError(f"speed profile: the starter cannot accelerate the crank at {w / _RPM:.0f} rpm (envelope {c:.1f} rad/s^2)")
-            acc = min(acc + j * h, a_max, c, math.sqrt(2.0 * j * (self.wf - w)) if math.isfinite(j) else math.inf)
-            w = min(w + acc * h, self.wf)
-            t += h
-            if self.wf - w <= 1e-9:
+            up = min(acc + j * h, a_max, c)
+            tail = math.sqrt(2.0 * j * (self.wf - w)) if math.isfinite(j) else math.inf
+            if up <= tail - j * h:  # (one step early, so the arrival starts without a jump in a)
+                acc = up
+                w = min(w + acc * h, self.wf)
+                t += h
+            elif tail / j <= h:  # the arrival ends inside this step
+                t += tail / j
                 w, acc = self.wf, 0.0
+            else:  # on the arrival curve: a falls at jerk j, wf - w = a^2 / (2 j) exactly
+                acc = tail - j * h
+                w = self.wf - acc * acc / (2.0 * j)
+                t += h
             ts.append(t)
             ws.append(w)
             as_.append(acc)
@@ -562,7 +570,7 @@ class SpeedProfile:
             ts, ws, as_ = self._grid
             h = ts[1]
             k = min(int(tau / h), len(ts) - 2)
-            f = (tau - ts[k]) / h
+            f = min((tau - ts[k]) / (ts[k + 1] - ts[k]), 1.0)
             return ws[k] + f * (ws[k + 1] - ws[k]), as_[k] + f * (as_[k + 1] - as_[k])
         if tj <= 0.0:
             return self.w0 + a * tau, a

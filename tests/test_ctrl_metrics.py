@@ -20,6 +20,7 @@ from tools.start_metrics import (
     overshoot_percent,
     peak_angular_jerk,
     peak_current_A,
+    ripple_after_band,
     ripple_peak_to_peak,
     starter_energy_J,
     time_to_band,
@@ -42,6 +43,22 @@ def _ramp_series(overshoot_rpm: float = 0.0, ripple_rpm: float = 0.0) -> StartSe
     v = np.where(cranking, 10.0, 12.6)
     fuel = np.where(t >= 1.5, 8.0, 0.0)
     return StartSeries(t, n, np.where(cranking, 8.0, 0.0), cur, v, fuel, 0.5)
+
+
+def test_ripple_after_band_entry() -> None:
+    """Window = [first band entry, + 0.45 s]: the 30 rpm ripple inside counts, the 100 rpm one after does not."""
+    t = np.arange(0.0, 3.0, DT)
+    n = np.clip((t - 0.5) / 1.0, 0.0, 1.0) * 850.0  # enters the band (824.5 rpm) at 1.47 s, 850 rpm from 1.5 s
+    n = n + np.where((t >= 1.5) & (t < 1.9), 15.0 * np.sin(2 * np.pi * 28.0 * (t - 1.5)), 0.0)
+    n = n + np.where(t >= 2.2, 50.0 * np.sin(2 * np.pi * 28.0 * t), 0.0)
+    t_band = 0.5 + time_to_band(t, n, 0.5)
+    assert t_band == pytest.approx(1.47, abs=DT)
+    expected = 865.0 - n[np.flatnonzero(t >= t_band)[0]]  # sine crest minus the first in-band sample
+    assert ripple_after_band(t, n, 0.5) == pytest.approx(expected, abs=0.5)
+    assert ripple_after_band(t, n, 0.5, window_s=1.0) == pytest.approx(100.0, abs=1.0)  # now reaches the 100 rpm ripple
+    assert math.isnan(ripple_after_band(t, np.minimum(n, 800.0), 0.5))  # never in the band
+    assert math.isnan(ripple_after_band(t[t < 1.6], n[t < 1.6], 0.5))  # record ends inside the window
+    assert compute_metrics(StartSeries(t, n, 0 * t, 0 * t, 0 * t + 12.0, 0 * t, 0.5)).ripple_after_band_rpm == pytest.approx(expected, abs=0.5)
 
 
 def test_time_to_band_and_stable() -> None:

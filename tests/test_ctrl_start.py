@@ -149,6 +149,51 @@ def test_speed_profile_is_smooth_and_bounded() -> None:
     assert prof.duration_s == pytest.approx(P.target_idle_rad_s / P.profile.accel_max_rad_s2 + P.profile.jerk_time_s)
 
 
+def test_envelope_profile_stays_inside_the_motor_envelope() -> None:
+    """With the manager's envelope the profile never asks for more than 80 % of what torque and power leave."""
+    sm = StartManager(P, "proposed")
+    prof = SpeedProfile(P.profile, 0.0, P.target_idle_rad_s, accel_cap=sm.acceleration_envelope)
+    tau = np.linspace(0.0, prof.duration_s + 0.1, 4001)
+    w, a = np.array([prof(x) for x in tau]).T
+    assert w[-1] == P.target_idle_rad_s and a[-1] == 0.0
+    assert np.all(np.diff(w) >= -1e-12) and np.max(w) <= P.target_idle_rad_s + 1e-9
+    cap = np.array([sm.acceleration_envelope(x) for x in w])
+    assert np.all(a <= np.minimum(cap, P.profile.accel_max_rad_s2) + 0.3)  # the cap is taken at the speed one 1 ms grid step back
+    dtau = tau[1] - tau[0]
+    assert np.max(np.abs(np.diff(a))) / dtau <= P.profile.accel_max_rad_s2 / P.profile.jerk_time_s * 1.01  # jerk bound
+    np.testing.assert_allclose(np.gradient(w, tau)[5:-5], a[5:-5], atol=2.0)
+    # the envelope binds: at 850 rpm the 8 kW power limit leaves far less than at low speed
+    assert sm.acceleration_envelope(P.target_idle_rad_s) < 0.6 * sm.acceleration_envelope(10.0)
+    assert a[np.searchsorted(w, 0.95 * P.target_idle_rad_s)] < P.profile.accel_max_rad_s2 / 2
+    # by hand at 850 rpm: 0.8 * (P / (w RG) - eq. (42) hold torque) * RG / J
+    wt = P.target_idle_rad_s
+    hold = inverse_model(math.nan, wt, 0.0, 25.0, P).tau_S_Nm
+    rg = P.driveline.ring_gear_ratio
+    expect = P.profile.envelope_fraction * (P.starter.power_max_W / (wt * rg) - hold) * rg / P.crank_inertia_kgm2(pinion_engaged=True)
+    assert sm.acceleration_envelope(wt) == pytest.approx(expect, rel=1e-9)
+
+
+def test_compression_feed_forward_is_scaled_not_clipped() -> None:
+    """The pulse part of eq. (42) is scaled to the headroom: the command stays inside [0, limit] without clipping."""
+    sm = StartManager(P, "inverse-only")
+    sm.begin(0.0)
+    cmds = []
+    t = 0.0
+    theta = 0.0
+    for k in range(400):  # steady 400 rpm through two revolutions, synced, pinion engaged
+        t = 0.002 * (k + 1)
+        theta = (theta + 400.0 * 6.0 * 0.002) % 720.0
+        m = dataclasses.replace(_meas(t, 400.0, sol=True), crank_angle_deg=theta)
+        c = sm.update(m)
+        if sm.telemetry is not None and math.isfinite(sm.telemetry.theta_est_deg):
+            cmds.append((c.starter_torque_cmd_Nm, sm.telemetry.tau_ff_Nm, sm.telemetry.tau_limit_Nm))
+    cmds = np.array(cmds[50:])
+    assert cmds.size
+    np.testing.assert_allclose(cmds[:, 0], cmds[:, 1], atol=1e-9)  # feed-forward applied as computed: never clipped
+    assert np.all(cmds[:, 0] >= -1e-12) and np.all(cmds[:, 0] <= cmds[:, 2] + 1e-12)
+    assert np.ptp(cmds[:, 0]) > 1.0  # and still modulated with the compressions
+
+
 def test_short_profile_lowers_the_acceleration() -> None:
     prof = SpeedProfile(P.profile, P.target_idle_rad_s - 1.0, P.target_idle_rad_s)
     assert prof.a == pytest.approx(1.0 / P.profile.jerk_time_s)

@@ -43,6 +43,7 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("time_to_stable_s", "to stable idle [s]", "{:.3f}"),
     ("overshoot_percent", "overshoot [%]", "{:.2f}"),
     ("ripple_rpm", "ripple p-p [rpm]", "{:.1f}"),
+    ("ripple_after_band_rpm", "ripple after band entry p-p [rpm]", "{:.1f}"),
     ("peak_jerk_rad_s3", "peak jerk [rad/s^3]", "{:.0f}"),
     ("starter_energy_J", "starter energy [J]", "{:.0f}"),
     ("peak_current_A", "peak current [A]", "{:.0f}"),

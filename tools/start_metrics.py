@@ -24,6 +24,7 @@ __all__ = [
     "time_to_stable",
     "overshoot_percent",
     "ripple_peak_to_peak",
+    "ripple_after_band",
     "peak_angular_jerk",
     "starter_energy_J",
     "peak_current_A",
@@ -100,6 +101,35 @@ def ripple_peak_to_peak(t: np.ndarray, speed_rpm: np.ndarray, t_from: float, win
     if not math.isfinite(t_from) or t[-1] < t_from + window_s - 1e-9:
         return math.nan
     m = (t >= t_from) & (t <= t_from + window_s)
+    return float(np.ptp(speed_rpm[m]))
+
+
+def ripple_after_band(
+    t: np.ndarray,
+    speed_rpm: np.ndarray,
+    t_request: float,
+    target_rpm: float = 850.0,
+    band_fraction: float = 0.03,
+    window_s: float = 0.45,
+) -> float:
+    """Peak-to-peak engine speed [rpm] over ``[t_band, t_band + window_s]``, ``t_band`` = first band entry.
+
+    The start controller's own NVH measure: the window opens when the speed
+    first enters the band and, at the default 0.45 s (config/controllers.toml
+    ``band_hold_s`` 0.05 s + ``handover_ramp_s`` 0.4 s), covers the part of
+    the start in which the ESS starter still holds the speed and combustion
+    takes over.  Unlike :func:`ripple_peak_to_peak` (idle after stable idle,
+    combustion-dominated and the same for every ESS method) it includes the
+    arrival (overshoot) and the compression pulses the starter works against.
+    NaN if the band is never reached or the record does not cover the window.
+    """
+    tb = time_to_band(t, speed_rpm, t_request, target_rpm, band_fraction)
+    if not math.isfinite(tb):
+        return math.nan
+    t0 = t_request + tb
+    if t[-1] < t0 + window_s - 1e-9:
+        return math.nan
+    m = (t >= t0) & (t <= t0 + window_s)
     return float(np.ptp(speed_rpm[m]))
 
 
@@ -193,6 +223,7 @@ class StartMetrics:
     time_to_stable_s: float
     overshoot_percent: float
     ripple_rpm: float
+    ripple_after_band_rpm: float
     peak_jerk_rad_s3: float
     starter_energy_J: float
     peak_current_A: float
@@ -209,6 +240,7 @@ def compute_metrics(
     ripple_window_s: float = 1.0,
     n_cylinders: int = 4,
     fuel_horizon_s: float = 3.0,
+    band_ripple_window_s: float = 0.45,
 ) -> StartMetrics:
     """All metrics of one start.
 
@@ -217,7 +249,8 @@ def compute_metrics(
     end of the record if stable idle is never reached); ripple over the
     ``ripple_window_s`` that follows the ``stable_hold_s`` confirming stable
     idle (so the last approach into the band is not counted as ripple);
-    overshoot over the whole record after the request; ``fuel_horizon_mg`` over the fixed window
+    ``ripple_after_band_rpm`` over the ``band_ripple_window_s`` from the first
+    band entry (:func:`ripple_after_band`); overshoot over the whole record after the request; ``fuel_horizon_mg`` over the fixed window
     ``[t_request, t_request + fuel_horizon_s]`` (the same for every method, so
     a start that reaches idle sooner is not credited with the fuel it burns
     idling afterwards; NaN if the record is shorter).
@@ -232,6 +265,7 @@ def compute_metrics(
         time_to_stable_s=ts,
         overshoot_percent=overshoot_percent(t, n, t0, target_rpm),
         ripple_rpm=ripple_peak_to_peak(t, n, t0 + ts + stable_hold_s, ripple_window_s),
+        ripple_after_band_rpm=ripple_after_band(t, n, t0, target_rpm, band_fraction, band_ripple_window_s),
         peak_jerk_rad_s3=peak_angular_jerk(t, n, t0, t_end),
         starter_energy_J=starter_energy_J(t, s.starter_current_A, s.battery_voltage_V, t0, t_end),
         peak_current_A=peak_current_A(t, s.starter_current_A, t0, t_end),
