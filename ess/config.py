@@ -199,8 +199,9 @@ def load(cls: type[T], *paths: str | Path, table: str | None = None, overrides: 
         _merge(merged, _read_toml(Path(p)), str(p), origins)
     if overrides:
         for dotted, value in overrides.items():
-            replace_path(merged, dotted, value)
-            origins[dotted if table is None else f"{table}.{dotted}"] = "override"
+            full = dotted if table is None else f"{table}.{dotted}"  # overrides are relative to the table
+            replace_path(merged, full, value)
+            origins[full] = "override"
     src = ", ".join(str(p) for p in paths)
     if table is not None:
         if table not in merged:

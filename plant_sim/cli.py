@@ -107,9 +107,18 @@ def _run(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``ess plant`` and its subcommands."""
-    p = sub.add_parser("plant", help="the powertrain plant simulator (paper Model 1)")
+    from plant_sim import process
+
+    p = sub.add_parser(
+        "plant",
+        help="the powertrain plant simulator (paper Model 1): the CAN bus process, or `ess plant run` offline",
+        description="Without ACTION: the plant as a long-running process on a CAN bus (lockstep or real time). "
+        "`ess plant run`: an open-loop run without the bus.",
+    )
+    process.add_arguments(p)
+    p.set_defaults(func=process.main)
     psub = p.add_subparsers(dest="plant_command", metavar="ACTION")
-    psub.required = True
+    psub.required = False
     r = psub.add_parser("run", help="open-loop run without the bus: key-start, crank or rundown; writes CSV + PNG")
     r.add_argument("--case", required=True, choices=CASES)
     r.add_argument("--torque-Nm", type=float, default=None, help="ESS motor torque for --case crank (default openloop.crank_torque_Nm)")

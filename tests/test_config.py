@@ -83,6 +83,10 @@ def test_files_layer_and_errors_name_the_file_that_set_the_value(tmp_path: Path)
     with pytest.raises(ConfigError, match=rf"^{bad}: \[battery\] cells = 99 is out of range \[1, 24\]$"):
         load(Machine, base, bad)
     assert load(Machine, base, overrides={"battery.cells": 12}).battery.cells == 12
+    # with a table, overrides are relative to it
+    wrapped = tmp_path / "wrapped.toml"
+    wrapped.write_text('[machine]\nname = "x"\n[machine.battery]\ncapacity_Ah = 75\ncells = 6\nocv_V = [11.8, 12.7]\nchemistry = "lead_acid"\n')
+    assert load(Machine, wrapped, table="machine", overrides={"battery.cells": 3}).battery.cells == 3
     broken = tmp_path / "broken.toml"
     broken.write_text("[battery\n")
     with pytest.raises(ConfigError, match="not valid TOML"):
