@@ -728,9 +728,10 @@ class StartManager:
         its power limit ``P / omega_motor``.  The remaining fraction is the
         headroom the feedback and the compression feed-forward work in (and
         what covers a machine heavier or stiffer than the model, with the
-        profile clock).  The battery-side current limit is not in it: with the
-        rating in config/plant.toml it binds only at high current on a weak
-        battery, where the profile clock slows the reference instead.
+        profile clock).  The battery-side DC current limit is not in it (the
+        supervisor has no model of the motor's copper and inverter losses): at
+        700 A it binds from ~600 rpm, and there the profile clock
+        (``hold_error_rpm``) slows the reference instead.
         """
         st, rg = self.p.starter, self.p.driveline.ring_gear_ratio
         w = max(omega_rad_s, 0.0)

@@ -59,7 +59,7 @@ def test_proposed_beats_traditional_over_the_bus(bus_runs) -> None:  # noqa: ANN
 
 def test_proposed_beats_pi_only_on_ripple_after_band_entry_over_the_bus(bus_runs) -> None:  # noqa: ANN001
     mi, mp = bus_runs["pi-only"][1], bus_runs["proposed"][1]
-    # measured 32.8 vs 37.1 rpm (seed 0; seeds 1-3: 29.6-31.3 vs 36.8-40.3): the compression feed-forward
+    # measured 36.3 vs 47.0 rpm (seed 0; seed 1: 37.1 vs 46.7): the scaled, phase-led compression feed-forward
     assert mp.ripple_after_band_rpm < mi.ripple_after_band_rpm - 2.0
     assert mp.time_to_band_s <= mi.time_to_band_s
 
