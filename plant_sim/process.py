@@ -102,17 +102,12 @@ def process_config_path() -> Path:
     return paths.config_file("process")
 
 
-def _in_table(table: str, overrides: dict[str, Any] | None) -> dict[str, Any] | None:
-    # ess.config.load applies overrides to the merged files before it takes the table
-    return {f"{table}.{k}": v for k, v in overrides.items()} if overrides else None
-
-
 def load_plant_loop_params(*files: str | Path, overrides: dict[str, Any] | None = None) -> PlantLoopParams:
-    return load(PlantLoopParams, *(files or (process_config_path(),)), table="plant", overrides=_in_table("plant", overrides))
+    return load(PlantLoopParams, *(files or (process_config_path(),)), table="plant", overrides=overrides or None)
 
 
 def load_operator_params(*files: str | Path, overrides: dict[str, Any] | None = None) -> OperatorParams:
-    return load(OperatorParams, *(files or (process_config_path(),)), table="operator", overrides=_in_table("operator", overrides))
+    return load(OperatorParams, *(files or (process_config_path(),)), table="operator", overrides=overrides or None)
 
 
 # --------------------------------------------------------------------------- scripted operators

@@ -64,7 +64,7 @@ class SupervisorLoopParams:
 
 
 def load_supervisor_loop_params(*files: str | Path, overrides: dict[str, Any] | None = None) -> SupervisorLoopParams:
-    return load(SupervisorLoopParams, *(files or (paths.config_file("process"),)), table="supervisor", overrides={f"supervisor.{k}": v for k, v in (overrides or {}).items()} or None)
+    return load(SupervisorLoopParams, *(files or (paths.config_file("process"),)), table="supervisor", overrides=overrides or None)
 
 
 def _raise_receive_buffer(bus: can.BusABC, nbytes: int) -> None:
