@@ -47,6 +47,9 @@ def test_ess_run_scenario_with_trace(tmp_path: Path) -> None:
             states.add(int(d.signals["EssState"]))
     assert rx.rejected_total == 0
     assert {1, 3, 4} <= states  # RUNNING, STOPPING, STOPPED
+    # and it keeps the DBC periods: the trace checker finds no fault at all
+    r = _ess("trace", "check", str(tmp_path / "bus.log"), "--no-progress")
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr
 
 
 def test_ess_run_unknown_scenario_is_a_clear_error() -> None:

@@ -126,3 +126,20 @@ def test_stop_start_cycle_on_vcan0_recorded_by_candump(tmp_path):
     k0 = min(range(len(speed)), key=lambda j: speed[j])
     assert speed[k0] < 30.0  # stopped
     assert max(speed[k0:]) > 800.0 and speed[-1] > 800.0  # back at idle
+
+    # the project's trace tools read the candump -L log can-utils wrote (issue: trace tools on a vcan-tier trace)
+    log = out / "candump.log"
+    ess = [sys.executable, "-m", "ess.cli", "trace"]
+    r = subprocess.run([*ess, "decode", str(log), "-m", "SUP_ESS_STATUS", "-s", "EssState", "--no-progress"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "STOPPED" in r.stdout and "RUNNING" in r.stdout
+    # integrity faults must be zero; timing faults are expected: lockstep inside an emulated VM runs
+    # slower than real time, so the wall-clock timestamps candump records do not keep the DBC periods
+    r = subprocess.run(
+        [*ess, "check", str(log), "--json", "--no-progress", "--max-faults", "-1",
+         "--max", "bad_crc=0", "--max", "wrong_dlc=0", "--max", "unknown_id=0", "--max", "counter_repeat=0", "--max", "out_of_range=0"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr
+    r = subprocess.run([*ess, "busload", str(log), "--no-progress"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr

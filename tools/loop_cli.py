@@ -151,7 +151,9 @@ def run_scenario_pair(name: str, out: Path, *, trace_path: Path | None = None, d
         trace_path.parent.mkdir(parents=True, exist_ok=True)
         writer = can.Logger(str(trace_path))
     try:
-        on = run_scenario(sc, ess_enabled=True, trace=writer, duration_s=duration_s)
+        # A recorded trace must keep every message at its DBC cycle time, so the traced
+        # run takes 2 ms steps throughout (no coarse steps in steady stretches).
+        on = run_scenario(sc, ess_enabled=True, trace=writer, duration_s=duration_s, coarse_step_s=0.05 if writer is None else 0.002)
     finally:
         if writer is not None:
             writer.stop()
@@ -177,7 +179,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     r = sub.add_parser("run", help="run a duty-cycle scenario closed loop with the ESS and without; report fuel, stops, latency")
     r.add_argument("scenario", help="scenario name in config/scenarios/ (e.g. demo-short, idle-heavy) or a TOML path")
     r.add_argument("--out", help="output directory (default out/run/<scenario>)")
-    r.add_argument("--trace", action="store_true", help="also write the ESS-on run's bus traffic as a candump -L log (bus.log)")
+    r.add_argument(
+        "--trace",
+        action="store_true",
+        help="also write the ESS-on run's bus traffic as a candump -L log (bus.log); that run then takes 2 ms steps throughout",
+    )
     r.add_argument("--duration-s", type=float, help="stop after this much simulated time (default: the whole scenario)")
     r.set_defaults(func=_cmd_run)
 
