@@ -157,8 +157,9 @@ def test_envelope_profile_stays_inside_the_motor_envelope() -> None:
     w, a = np.array([prof(x) for x in tau]).T
     assert w[-1] == P.target_idle_rad_s and a[-1] == 0.0
     assert np.all(np.diff(w) >= -1e-12) and np.max(w) <= P.target_idle_rad_s + 1e-9
-    cap = np.array([sm.acceleration_envelope(x) for x in w])
-    assert np.all(a <= np.minimum(cap, P.profile.accel_max_rad_s2) + 0.3)  # the cap is taken at the speed one 1 ms grid step back
+    # the profile takes the cap at the speed one 1 ms grid step back: compare with exactly that
+    cap = np.array([sm.acceleration_envelope(max(x - ai * 1e-3, 0.0)) for x, ai in zip(w, a)])
+    assert np.all(a <= np.minimum(cap, P.profile.accel_max_rad_s2) + 0.3)
     dtau = tau[1] - tau[0]
     assert np.max(np.abs(np.diff(a))) / dtau <= P.profile.accel_max_rad_s2 / P.profile.jerk_time_s * 1.01  # jerk bound
     np.testing.assert_allclose(np.gradient(w, tau)[5:-5], a[5:-5], atol=2.0)

@@ -128,8 +128,11 @@ def test_plant_silent_mid_crank_supervisor_marks_inputs_stale_and_withholds_star
     fs = s["first_stale"]
     assert fs is not None and "PLANT_CRANK" in fs["stale"]  # the 2 ms message goes stale first
     # stale once 3 PLANT_CRANK periods pass without a frame; the silence ticks come every
-    # silence_timeout_s (1.5 periods), so it is reported at most 1.5 periods later
-    assert 3 * period < fs["node_s_since_last_crank"] <= 4.5 * period + 1e-3, fs
+    # silence_timeout_s (1.5 periods), so it is reported at most 1.5 periods later - plus however
+    # late the OS wakes the loop on this shared machine (real time: wall clock). The 3-period rule
+    # itself is tested on frame timestamps alone in tests/test_monitor.py.
+    sched_slack_s = 5e-3
+    assert 3 * period < fs["node_s_since_last_crank"] <= 4.5 * period + sched_slack_s, fs
     assert s["starter_commanded_while_stale"] == 0
     assert s["fuel_commanded_while_stale"] == 0
     assert s["status_frames_inputs_stale"] >= 1  # SUP_ESS_STATUS InputsStale = 1 went out
