@@ -17,7 +17,7 @@ import argparse
 import importlib
 import logging
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from ess import __version__
 from ess.errors import UserError
@@ -69,6 +69,28 @@ def build_parser() -> argparse.ArgumentParser:
     for mod in _load_modules():
         mod.register(sub)  # type: ignore[attr-defined]
     return parser
+
+
+def standalone(
+    prog: str,
+    command: str,
+    description: str,
+    add_arguments: Callable[[argparse.ArgumentParser], None],
+    run: Callable[[argparse.Namespace], int],
+    argv: Sequence[str] | None = None,
+) -> int:
+    """A ``python -m PACKAGE.MODULE`` entry point that behaves as ``ess COMMAND`` (for processes
+    started without the ``ess`` front end, e.g. inside the vcan VM)."""
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=getattr(logging, args.log_level), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        return run(args)
+    except UserError as exc:
+        print(f"ess {command}: {exc}", file=sys.stderr)
+        return exc.exit_code
 
 
 def main(argv: Sequence[str] | None = None) -> int:

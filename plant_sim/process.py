@@ -631,16 +631,9 @@ def main(args: argparse.Namespace) -> int:
 
 def cli(argv: list[str] | None = None) -> int:
     """``python -m plant_sim.process``: the same as ``ess plant`` without the ``ess`` front end."""
-    parser = argparse.ArgumentParser(prog="python -m plant_sim.process", description=__doc__.splitlines()[0])
-    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=getattr(logging, args.log_level), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    try:
-        return main(args)
-    except UserError as exc:
-        print(f"ess plant: {exc}", file=sys.stderr)
-        return exc.exit_code
+    from ess.cli import standalone
+
+    return standalone("python -m plant_sim.process", "plant", __doc__.splitlines()[0], add_arguments, main, argv)
 
 
 if __name__ == "__main__":

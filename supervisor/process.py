@@ -394,16 +394,9 @@ def main(args: argparse.Namespace) -> int:
 
 def cli(argv: list[str] | None = None) -> int:
     """``python -m supervisor.process``: the same as ``ess supervisor``."""
-    parser = argparse.ArgumentParser(prog="python -m supervisor.process", description=__doc__.splitlines()[0])
-    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=getattr(logging, args.log_level), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    try:
-        return main(args)
-    except UserError as exc:
-        print(f"ess supervisor: {exc}", file=sys.stderr)
-        return exc.exit_code
+    from ess.cli import standalone
+
+    return standalone("python -m supervisor.process", "supervisor", __doc__.splitlines()[0], add_arguments, main, argv)
 
 
 if __name__ == "__main__":
