@@ -35,7 +35,7 @@ import can
 from ess import paths
 from ess.config import load, param
 from ess.messages import BusConfig, Decoded, MessageCodec, ReceiveMonitor, Receiver, Rejected, Transmitter, load_bus_config
-from supervisor.ess_logic import EssController, EssInputs, EssOutputs, EssState, InhibitReason
+from supervisor.ess_logic import EssController, EssInputs, EssOutputs, EssState, InhibitReason, RestartReason
 from supervisor.ess_params import EssParams, load_ess_params
 from supervisor.estimation import SocEstimator
 from supervisor.params import ControllerParams, load_controller_params
@@ -56,6 +56,7 @@ class NodeParams:
 
     control_period_s: float = param(0.0005, 0.05)
     start_method: str = param(choices=("traditional", "proposed", "inverse-only", "pi-only"))
+    key_start_method: str = param(choices=("traditional", "proposed", "inverse-only", "pi-only"))
     ess_enabled: bool = param()
     work_speed_rpm: float = param(800.0, 2400.0)
     work_demand_min_frac: float = param(0.0, 1.0)
@@ -113,7 +114,10 @@ class SupervisorNode:
         self._relax_until = -math.inf
         self.tx = Transmitter(codec, "SUPERVISOR")
         self.ess = EssController(ess)
-        self.start = StartManager(ctrl, node.start_method)
+        # ESS restarts use start_method; the operator's key start (restart reason KEY_START) uses
+        # key_start_method. One manager per method, so each keeps its own estimator and PID state.
+        self._managers = {m: StartManager(ctrl, m) for m in {node.start_method, node.key_start_method}}
+        self.start = self._managers[node.start_method]
         self.soc = SocEstimator(ctrl.battery, ctrl.soc_estimator)
         self.ess_enabled = node.ess_enabled
         self._soc_est = ctrl.soc_estimator.initial_soc
@@ -264,6 +268,11 @@ class SupervisorNode:
         if req == "start":
             if self._prev_request != "start" or sm.phase in ("idle", "failed"):
                 if sm.phase not in ("cranking", "handover"):
+                    key = out.restart_reason == RestartReason.KEY_START
+                    method = self.node_params.key_start_method if key else self.node_params.start_method
+                    if sm.method != method:
+                        sm.stop()
+                        sm = self.start = self._managers[method]
                     sm.begin(now)
         elif req == "run":
             if sm.phase in ("idle", "failed"):

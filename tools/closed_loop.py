@@ -212,6 +212,7 @@ def build(
     overrides: dict[str, Any] = {}
     if method is not None:
         overrides["start_method"] = method
+        overrides["key_start_method"] = method
     if ess_enabled is not None:
         overrides["ess_enabled"] = ess_enabled
     sup = SupervisorNode.from_config(controllers=controllers, ess=ess, node_overrides=overrides or None, codec=codec)

@@ -111,6 +111,7 @@ def run_scenario(
     overrides: dict[str, Any] = {"ess_enabled": ess_enabled}
     if method:
         overrides["start_method"] = method
+        overrides["key_start_method"] = method
     sup = SupervisorNode.from_config(codec=codec, node_overrides=overrides)
     idle_rpm = sup.ctrl_params.speeds.target_idle_rpm
     plant = Plant(
