@@ -170,6 +170,7 @@ class EssInputs:
     inputs_invalid: bool
     start_phase: str
     ess_enabled: bool
+    last_crank_min_voltage_V: float = math.inf  # lowest battery voltage of the last crank (inf: no crank yet)
 
 
 @dataclass(frozen=True)
@@ -206,6 +207,10 @@ def describe_inhibit(inhibit: InhibitReason) -> str:
 def _finite(inp: EssInputs) -> bool:
     for f in fields(inp):
         v = getattr(inp, f.name)
+        if f.name == "last_crank_min_voltage_V":  # +inf = no crank yet
+            if v != v or v == -math.inf:
+                return False
+            continue
         if isinstance(v, float) and not math.isfinite(v):
             return False
     return True
@@ -336,7 +341,7 @@ class EssController:
                 inh |= InhibitReason.ENGINE_ON_TIME_SHORT
         if inp.soc_estimate < p.stop.soc_stop_min_frac:
             inh |= InhibitReason.SOC_LOW
-        if inp.battery_voltage_V < p.stop.battery_voltage_stop_min_V:
+        if inp.battery_voltage_V < p.stop.battery_voltage_stop_min_V or inp.last_crank_min_voltage_V < p.stop.crank_voltage_stop_min_V:
             inh |= InhibitReason.BATTERY_VOLTAGE_LOW
         if inp.coolant_temp_C < p.stop.coolant_stop_min_C:
             inh |= InhibitReason.COOLANT_COLD
@@ -353,7 +358,11 @@ class EssController:
             InhibitReason.NOT_AT_IDLE: f"engine {inp.engine_speed_rpm:.0f} rpm outside idle band {p.engine.idle_speed_min_rpm:.0f}-{p.engine.idle_speed_max_rpm:.0f} rpm",
             InhibitReason.ENGINE_ON_TIME_SHORT: f"engine on for less than {p.stop.engine_on_time_min_s:.1f} s",
             InhibitReason.SOC_LOW: f"SoC {inp.soc_estimate:.3f} < {p.stop.soc_stop_min_frac:.3f}",
-            InhibitReason.BATTERY_VOLTAGE_LOW: f"battery {inp.battery_voltage_V:.2f} V < {p.stop.battery_voltage_stop_min_V:.2f} V",
+            InhibitReason.BATTERY_VOLTAGE_LOW: (
+                f"battery {inp.battery_voltage_V:.2f} V < {p.stop.battery_voltage_stop_min_V:.2f} V"
+                if inp.battery_voltage_V < p.stop.battery_voltage_stop_min_V
+                else f"last crank sagged to {inp.last_crank_min_voltage_V:.2f} V < {p.stop.crank_voltage_stop_min_V:.2f} V"
+            ),
             InhibitReason.COOLANT_COLD: f"coolant {inp.coolant_temp_C:.1f} C < {p.stop.coolant_stop_min_C:.1f} C",
             InhibitReason.COOLANT_HOT: f"coolant {inp.coolant_temp_C:.1f} C > {p.stop.coolant_stop_max_C:.1f} C",
             InhibitReason.HYDRAULIC_DEMAND: f"hydraulic demand {inp.hydraulic_demand_frac:.2f} > {p.stop.hydraulic_demand_stop_max_frac:.2f}",

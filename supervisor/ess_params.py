@@ -36,6 +36,7 @@ class StopParams:
     engine_on_time_min_s: float = param(0.0, 3600.0)
     soc_stop_min_frac: float = param(0.0, 1.0)
     battery_voltage_stop_min_V: float = param(6.0, 32.0)
+    crank_voltage_stop_min_V: float = param(0.0, 32.0, doc="the last crank's lowest battery voltage must be at least this")
     coolant_stop_min_C: float = param(-40.0, 130.0)
     coolant_stop_max_C: float = param(-40.0, 130.0)
     hydraulic_demand_stop_max_frac: float = param(0.0, 1.0)

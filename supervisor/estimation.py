@@ -283,7 +283,8 @@ class SocEstimator:
             self._t = t_s
         self._i_last = current_A
         innov = 0.0
-        if math.isfinite(voltage_V) and math.isfinite(current_A):
+        charging_hard = current_A < -self.s.voltage_update_charge_max_A  # discharge positive
+        if math.isfinite(voltage_V) and math.isfinite(current_A) and not charging_hard:
             ekf.update(np.array([voltage_V]), self._hj, self._hx, args=(current_A,), hx_args=(current_A,))
             innov = float(np.asarray(ekf.y).ravel()[0])
         ekf.x[0] = min(max(float(ekf.x[0]), 0.0), 1.0)

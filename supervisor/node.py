@@ -112,6 +112,7 @@ class SupervisorNode:
         self._base_periods = dict(self.monitor.periods_s)
         self._step_s = self.dt
         self._relax_until = -math.inf
+        self._crank_min_V = math.inf  # lowest battery voltage of the last crank (stop inhibit, config/ess.toml)
         self.tx = Transmitter(codec, "SUPERVISOR")
         self.ess = EssController(ess)
         # ESS restarts use start_method; the operator's key start (restart reason KEY_START) uses
@@ -257,6 +258,7 @@ class SupervisorNode:
             inputs_invalid=invalid,
             start_phase=self.start.phase,
             ess_enabled=self.ess_enabled,
+            last_crank_min_voltage_V=self._crank_min_V,
         )
         out = self.ess.update(ess_in)
         for e in out.events:
@@ -274,6 +276,7 @@ class SupervisorNode:
                         sm.stop()
                         sm = self.start = self._managers[method]
                     sm.begin(now)
+                    self._crank_min_V = math.inf  # a new crank: its own voltage dip
         elif req == "run":
             if sm.phase in ("idle", "failed"):
                 sm.run_at(self.ctrl_params.speeds.target_idle_rpm, now)
@@ -285,6 +288,8 @@ class SupervisorNode:
             working = meas.load_demand >= self.node_params.work_demand_min_frac
             sm.set_speed_command(self.node_params.work_speed_rpm if working else self.ctrl_params.speeds.target_idle_rpm)
         cmd = sm.update(meas, now)
+        if sm.phase in ("cranking", "handover") and math.isfinite(meas.battery_voltage_V):
+            self._crank_min_V = min(self._crank_min_V, meas.battery_voltage_V)
 
         # safety gate (falls to the safe side)
         gated = False

@@ -238,6 +238,7 @@ class SocEstimatorSettings:
     soc_process_std_per_sqrt_s: float = param(0.0, 0.1)
     polarisation_process_std_V_per_sqrt_s: float = param(0.0, 1.0)
     voltage_noise_std_V: float = param(1.0e-4, 5.0)
+    voltage_update_charge_max_A: float = param(0.0, 1000.0, doc="no voltage correction while charging harder than this")
 
 
 @dataclass(frozen=True)

@@ -159,3 +159,25 @@ def test_soc_estimator_tracks_a_start_pulse_without_jumping() -> None:
     est = SocEstimator(P.battery, dataclasses.replace(P.soc_estimator, initial_soc=0.7, initial_soc_std=0.02))
     socs = np.array([est.update(k * dt, float(i), float(vv)).soc for k, (i, vv) in enumerate(zip(currents, v))])
     assert np.max(np.abs(socs - soc_true)) < 0.03
+
+
+def test_soc_estimate_not_pulled_up_by_charge_polarisation() -> None:
+    """At rest the OCV corrects the prior; while the alternator charges hard the terminal voltage
+    (~13.9 V, charge polarisation) must not be read as OCV - coulomb counting only."""
+    p = load_controller_params()
+    est = SocEstimator(p.battery, p.soc_estimator)
+    true = 0.52
+    ocv = float(np.interp(true, p.battery.soc_points, p.battery.ocv_V))
+    t = 0.0
+    for _ in range(500):  # 5 s at rest, 10 ms samples
+        t += 0.01
+        e = est.update(t, 0.0, ocv)
+    assert abs(e.soc - true) < 0.05
+    soc = e.soc
+    i_charge = -45.0  # A, discharge positive
+    for _ in range(6000):  # 60 s charging at 13.9 V
+        t += 0.01
+        e = est.update(t, i_charge, 13.9)
+    expected = soc - i_charge * 60.0 / (3600.0 * p.battery.capacity_Ah)
+    assert e.soc == pytest.approx(expected, abs=0.01)
+    assert e.soc < 0.6

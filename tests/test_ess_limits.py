@@ -29,6 +29,7 @@ def _decide_stop(**kw: object) -> tuple[bool, InhibitReason]:
 STOP_LIMITS = [
     ("soc_estimate", P.stop.soc_stop_min_frac, +1, InhibitReason.SOC_LOW),
     ("battery_voltage_V", P.stop.battery_voltage_stop_min_V, +1, InhibitReason.BATTERY_VOLTAGE_LOW),
+    ("last_crank_min_voltage_V", P.stop.crank_voltage_stop_min_V, +1, InhibitReason.BATTERY_VOLTAGE_LOW),
     ("coolant_temp_C", P.stop.coolant_stop_min_C, +1, InhibitReason.COOLANT_COLD),
     ("coolant_temp_C", P.stop.coolant_stop_max_C, -1, InhibitReason.COOLANT_HOT),
     ("hydraulic_demand_frac", P.stop.hydraulic_demand_stop_max_frac, -1, InhibitReason.HYDRAULIC_DEMAND),
