@@ -41,6 +41,7 @@ from typing import Any
 import can
 
 from ess import paths
+from ess.proc import StopFlag, percentiles_us, raise_receive_buffer
 from ess.bus import add_bus_arguments, open_bus, settings_from_args
 from ess.config import load, param
 from ess.errors import UserError
@@ -65,53 +66,6 @@ class SupervisorLoopParams:
 
 def load_supervisor_loop_params(*files: str | Path, overrides: dict[str, Any] | None = None) -> SupervisorLoopParams:
     return load(SupervisorLoopParams, *(files or (paths.config_file("process"),)), table="supervisor", overrides=overrides or None)
-
-
-def _raise_receive_buffer(bus: can.BusABC, nbytes: int) -> None:
-    # the same helper as the plant's; imported lazily so this package does not depend on plant_sim
-    import socket
-
-    sock = getattr(getattr(bus, "_multicast", None), "_socket", None) or getattr(bus, "socket", None)
-    if nbytes <= 0 or not isinstance(sock, socket.socket):
-        return
-    for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
-        if opt is None:
-            continue
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, opt, nbytes)
-            return
-        except OSError:
-            continue
-
-
-def _percentiles_us(samples: list[float]) -> dict[str, float | int | None]:
-    if not samples:
-        return {"n": 0, "p50_us": None, "p99_us": None, "max_us": None}
-    s = sorted(samples)
-    n = len(s)
-
-    def q(p: float) -> float:
-        return s[min(n - 1, max(0, math.ceil(p * n) - 1))] * 1e6
-
-    return {"n": n, "p50_us": q(0.50), "p99_us": q(0.99), "max_us": s[-1] * 1e6}
-
-
-class StopFlag:
-    """Set by SIGINT/SIGTERM."""
-
-    def __init__(self) -> None:
-        self.set = False
-        self.signal: str | None = None
-
-    def install(self) -> None:
-        import signal
-
-        def handler(signum: int, frame: Any) -> None:  # noqa: ARG001
-            self.set = True
-            self.signal = signal.Signals(signum).name
-
-        signal.signal(signal.SIGINT, handler)
-        signal.signal(signal.SIGTERM, handler)
 
 
 class SupervisorLoop:
@@ -309,7 +263,7 @@ class SupervisorLoop:
             "rx_accepted": dict(node.rx.accepted),
             "rx_rejected": node.rx.rejected_by_reason(),
             "rx_ignored": node.rx.ignored,
-            "latency": _percentiles_us(self.latency_s),
+            "latency": percentiles_us(self.latency_s),
             "first_stale": self.first_stale,
             "status_frames_inputs_stale": self.status_sent_stale,
             "starter_commanded_while_stale": self.starter_while_stale,
@@ -369,7 +323,7 @@ def main(args: argparse.Namespace) -> int:
     bus = open_bus(settings)
     loop = SupervisorLoop(node, bus, params, rx_drop_frac=args.rx_drop_frac, seed=args.drop_seed, stop=stop)
     try:
-        _raise_receive_buffer(bus, params.receive_buffer_bytes)
+        raise_receive_buffer(bus, params.receive_buffer_bytes)
         log.info("supervisor: %s, %s", mode, settings.describe())
         loop.run(args.max_wall_s)
     finally:

@@ -1,0 +1,80 @@
+"""I/O helpers shared by the bus processes (``ess plant``, ``ess supervisor``): socket tuning,
+signal handling, memory and latency figures.  Loop code only - nothing here is used by the pure
+plant, node or decision logic."""
+
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import socket
+from typing import Any
+
+import can
+
+log = logging.getLogger(__name__)
+
+
+def raise_receive_buffer(bus: can.BusABC, nbytes: int) -> int | None:
+    """Ask for an ``nbytes`` socket receive buffer on a udp_multicast or socketcan bus.
+
+    Returns the size the kernel granted (Linux reports twice the request), or None when the
+    bus has no socket to tune.  Root may exceed ``net.core.rmem_max`` with SO_RCVBUFFORCE.
+    """
+    if nbytes <= 0:
+        return None
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None) or getattr(bus, "socket", None)
+    if not isinstance(sock, socket.socket):
+        return None
+    for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+        if opt is None:
+            continue
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, nbytes)
+            break
+        except OSError:
+            continue
+    got = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    log.debug("receive buffer %d bytes (asked %d)", got, nbytes)
+    return got
+
+
+def rss_kB() -> int:
+    """Resident set size of this process (``VmRSS`` of /proc/self/status)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return -1
+
+
+def percentiles_us(samples: list[float]) -> dict[str, float | int | None]:
+    """p50/p99/max of latencies given in seconds, in microseconds."""
+    if not samples:
+        return {"n": 0, "p50_us": None, "p99_us": None, "max_us": None}
+    s = sorted(samples)
+    n = len(s)
+
+    def q(p: float) -> float:
+        return s[min(n - 1, max(0, math.ceil(p * n) - 1))] * 1e6
+
+    return {"n": n, "p50_us": q(0.50), "p99_us": q(0.99), "max_us": s[-1] * 1e6}
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM; the loops check it once per step."""
+
+    def __init__(self) -> None:
+        self.set = False
+        self.signal: str | None = None
+
+    def install(self) -> None:
+        def handler(signum: int, frame: Any) -> None:  # noqa: ARG001
+            self.set = True
+            self.signal = signal.Signals(signum).name
+
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
