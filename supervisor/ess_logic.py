@@ -138,6 +138,7 @@ EngineRequest = Literal["run", "stop", "start", "off"]
 # (they toggle with every joystick movement while digging).
 _OPERATOR_BITS = InhibitReason.OPERATOR_ACTIVE | InhibitReason.NEUTRAL_DELAY
 _RUNNING_STATES = (EssState.RUNNING, EssState.IDLE_COUNTDOWN)
+_BIT: dict[str, int] = {r.name: int(r.value) for r in InhibitReason if r.name}
 
 
 @dataclass(frozen=True)
@@ -204,16 +205,20 @@ def describe_inhibit(inhibit: InhibitReason) -> str:
     return "|".join(names) if names else "NONE"
 
 
+_FLOAT_FIELDS: tuple[str, ...] = tuple(
+    f.name for f in fields(EssInputs) if f.type in ("float", float) and f.name != "last_crank_min_voltage_V"
+)
+
+
 def _finite(inp: EssInputs) -> bool:
-    for f in fields(inp):
-        v = getattr(inp, f.name)
-        if f.name == "last_crank_min_voltage_V":  # +inf = no crank yet
-            if v != v or v == -math.inf:
-                return False
-            continue
-        if isinstance(v, float) and not math.isfinite(v):
+    """Every float input finite (``last_crank_min_voltage_V`` may be +inf: no crank yet)."""
+    isfinite = math.isfinite
+    for name in _FLOAT_FIELDS:
+        v = getattr(inp, name)
+        if isinstance(v, float) and not isfinite(v):
             return False
-    return True
+    v = inp.last_crank_min_voltage_V
+    return not (v != v or v == -math.inf)
 
 
 class EssController:
@@ -311,45 +316,49 @@ class EssController:
         )
 
     def _inhibit(self, inp: EssInputs, invalid: bool) -> InhibitReason:
-        """Every reason the engine may not stop now."""
+        """Every reason the engine may not stop now.
+
+        Accumulated as a plain int and converted once: IntFlag ``|=`` costs
+        microseconds a bit, and this runs twice per control period."""
         p, t = self.p, inp.t_s
-        inh = InhibitReason.NONE
+        R = _BIT
+        inh = 0
         if inp.inputs_stale:
-            inh |= InhibitReason.INPUT_STALE
+            inh |= R["INPUT_STALE"]
         if invalid:
-            inh |= InhibitReason.INPUT_INVALID
+            inh |= R["INPUT_INVALID"]
         if not inp.ess_enabled:
-            inh |= InhibitReason.ESS_DISABLED
+            inh |= R["ESS_DISABLED"]
         if inp.key != 1:
-            inh |= InhibitReason.KEY_NOT_RUN
+            inh |= R["KEY_NOT_RUN"]
         if self.state in (EssState.FAULT, EssState.LOCKOUT):
-            inh |= InhibitReason.FAULT
+            inh |= R["FAULT"]
         if self.state is EssState.LOCKOUT or t < self._cooldown_until:
-            inh |= InhibitReason.STARTER_PROTECTION
+            inh |= R["STARTER_PROTECTION"]
         if self._stops_last_hour(t) >= p.stop.stops_per_hour_max:
-            inh |= InhibitReason.STOPS_PER_HOUR_CAP
+            inh |= R["STOPS_PER_HOUR_CAP"]
         if invalid:
-            return inh  # the measured values cannot be compared
+            return InhibitReason(inh)  # the measured values cannot be compared
         if self._quiet_since is None:
-            inh |= InhibitReason.OPERATOR_ACTIVE
+            inh |= R["OPERATOR_ACTIVE"]
         elif t - self._quiet_since < p.stop.neutral_delay_s:
-            inh |= InhibitReason.NEUTRAL_DELAY
+            inh |= R["NEUTRAL_DELAY"]
         if self.state in _RUNNING_STATES:
             if not (p.engine.idle_speed_min_rpm <= inp.engine_speed_rpm <= p.engine.idle_speed_max_rpm):
-                inh |= InhibitReason.NOT_AT_IDLE
+                inh |= R["NOT_AT_IDLE"]
             if self._running_since is None or t - self._running_since < p.stop.engine_on_time_min_s:
-                inh |= InhibitReason.ENGINE_ON_TIME_SHORT
+                inh |= R["ENGINE_ON_TIME_SHORT"]
         if inp.soc_estimate < p.stop.soc_stop_min_frac:
-            inh |= InhibitReason.SOC_LOW
+            inh |= R["SOC_LOW"]
         if inp.battery_voltage_V < p.stop.battery_voltage_stop_min_V or inp.last_crank_min_voltage_V < p.stop.crank_voltage_stop_min_V:
-            inh |= InhibitReason.BATTERY_VOLTAGE_LOW
+            inh |= R["BATTERY_VOLTAGE_LOW"]
         if inp.coolant_temp_C < p.stop.coolant_stop_min_C:
-            inh |= InhibitReason.COOLANT_COLD
+            inh |= R["COOLANT_COLD"]
         if inp.coolant_temp_C > p.stop.coolant_stop_max_C:
-            inh |= InhibitReason.COOLANT_HOT
+            inh |= R["COOLANT_HOT"]
         if inp.hydraulic_demand_frac > p.stop.hydraulic_demand_stop_max_frac:
-            inh |= InhibitReason.HYDRAULIC_DEMAND
-        return inh
+            inh |= R["HYDRAULIC_DEMAND"]
+        return InhibitReason(inh)
 
     def _inhibit_words(self, inp: EssInputs, inh: InhibitReason) -> str:
         """The non-operator inhibit bits with the values behind them."""
@@ -603,8 +612,9 @@ class EssController:
                         f"hydraulic demand {inp.hydraulic_demand_frac:.2f}; fuel cut",
                     )
                 elif inh == InhibitReason.NEUTRAL_DELAY:
-                    self._goto(EssState.IDLE_COUNTDOWN, t, events, f"operator quiet, stop in {p.stop.neutral_delay_s - (t - (t if self._quiet_since is None else self._quiet_since)):.1f} s")
-                else:
+                    if self.state is not EssState.IDLE_COUNTDOWN:  # (the words only on a change)
+                        self._goto(EssState.IDLE_COUNTDOWN, t, events, f"operator quiet, stop in {p.stop.neutral_delay_s - (t - (t if self._quiet_since is None else self._quiet_since)):.1f} s")
+                elif self.state is not EssState.RUNNING:
                     self._goto(EssState.RUNNING, t, events, f"stop inhibited: {describe_inhibit(inh)}")
 
         elif st is EssState.STOPPING:
@@ -666,7 +676,7 @@ class EssController:
 
         # ------------------------------------------------------------ outputs
         inhibit = self._inhibit(inp, invalid)
-        changed = (inhibit & ~_OPERATOR_BITS) ^ (self._last_logged_inhibit & ~_OPERATOR_BITS)
+        changed = (int(inhibit) ^ int(self._last_logged_inhibit)) & ~int(_OPERATOR_BITS)  # plain ints: cheap
         if changed and self.state in _RUNNING_STATES:
             added = inhibit & changed
             removed = self._last_logged_inhibit & changed

@@ -38,6 +38,7 @@ what a tooth signal really says:
 
 from __future__ import annotations
 
+import bisect
 import logging
 import math
 from dataclasses import dataclass
@@ -81,8 +82,19 @@ def _white_jerk_q(dt: float, psd: float) -> np.ndarray:
     )
 
 
-def _inv_1x1(s: np.ndarray) -> np.ndarray:
-    return np.array([[1.0 / s[0, 0]]])
+def _inv_small(s: np.ndarray) -> np.ndarray:
+    """Closed-form inverse of the 1x1 or 2x2 innovation covariance (numpy.linalg.inv costs
+    ~40 us a call - errstate context + LAPACK - and was a third of the control loop)."""
+    if s.shape[0] == 1:
+        return np.array([[1.0 / s[0, 0]]])
+    a, b, c, d = s[0, 0], s[0, 1], s[1, 0], s[1, 1]
+    det = a * d - b * c
+    return np.array([[d / det, -b / det], [-c / det, a / det]])
+
+
+_H_ANGLE = np.array([[1.0, 0.0, 0.0]])
+_H_SPEED = np.array([[0.0, 1.0, 0.0]])
+_H_BOTH = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 
 class CrankKalman:
@@ -99,11 +111,14 @@ class CrankKalman:
         self._pitch = math.radians(settings.tooth_pitch_deg)
         self._floor_var = math.radians(settings.edge_noise_floor_deg) ** 2
         self.kf = KalmanFilter(dim_x=3, dim_z=1)
-        self.kf.H = np.array([[1.0, 0.0, 0.0]])
-        # Every update here is scalar (dim_z = 1): invert the 1x1 innovation
-        # covariance directly instead of through numpy.linalg.inv, which costs
-        # ~40 us a call (errstate context + LAPACK) and was a third of the loop.
-        self.kf.inv = _inv_1x1
+        self.kf.H = _H_ANGLE
+        # One update per step with the angle and/or the bus speed stacked (dim_z 1 or 2,
+        # independent noises: the same result as sequential scalar updates, one call);
+        # the innovation covariance is inverted in closed form.
+        self.kf.inv = _inv_small
+        self._dt_cached = math.nan
+        self._F = np.eye(3)
+        self._Q_unit = np.zeros((3, 3))
         self.reset()
 
     def reset(self) -> None:
@@ -175,36 +190,54 @@ class CrankKalman:
         self._t = t_s
 
         kf = self.kf
-        kf.F = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+        if dt != self._dt_cached:  # the control period is fixed: build F and the unit Q once
+            self._F = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+            self._Q_unit = _white_jerk_q(dt, 1.0)
+            self._dt_cached = dt
+        kf.F = self._F
         # Compression pulses are periodic in angle, so the jerk they cause grows
         # with speed: jerk PSD scales with |omega| (stationary in the angle domain).
         w_abs = max(abs(float(kf.x[1])), self.s.jerk_psd_speed_floor_rad_s)
-        kf.Q = _white_jerk_q(dt, self.s.jerk_psd_rad2_per_s5 * w_abs / self.s.jerk_psd_reference_speed_rad_s)
+        kf.Q = self._Q_unit * (self.s.jerk_psd_rad2_per_s5 * w_abs / self.s.jerk_psd_reference_speed_rad_s)
         kf.predict()
         th_pred = float(kf.x[0])
         z_u = z + _CYCLE * round((th_pred - z) / _CYCLE)  # 720 deg unwrap against the prediction
 
+        z_angle = r_angle = None
         if crank_angle_deg != self._last_raw:
             # New edge during (t - dt, t]: angle now = edge + travel since the edge.
             w = max(float(kf.x[1]), 0.0)
             travel = min(w * dt, self._next_pitch(z_u))
-            r = travel**2 / 12.0 + self._floor_var
-            kf.update(np.array([z_u + 0.5 * travel]), R=np.array([[r]]))
+            z_angle, r_angle = z_u + 0.5 * travel, travel**2 / 12.0 + self._floor_var
             self._last_edge = z_u
             self._last_raw = crank_angle_deg
             self._t_edge = t_s
         else:
             nxt = self._last_edge + self._next_pitch(self._last_edge)
             if th_pred > nxt:  # we would have seen the next tooth
-                kf.update(np.array([nxt]), R=np.array([[self._floor_var]]))
+                z_angle, r_angle = nxt, self._floor_var
             elif th_pred < self._last_edge:  # the wheel does not run backwards past an edge we saw
-                kf.update(np.array([self._last_edge]), R=np.array([[self._floor_var]]))
+                z_angle, r_angle = self._last_edge, self._floor_var
             if t_s - self._t_edge > self.s.standstill_timeout_s:  # no tooth for that long: at rest
+                if z_angle is not None:  # the angle first, then the rest projection, then the speed
+                    kf.dim_z = 1
+                    kf.update(np.array([z_angle]), R=np.array([[r_angle]]), H=_H_ANGLE)
+                    z_angle = None
                 kf.x[1] = 0.0
                 kf.x[2] = 0.0
+        z_speed = r_speed = None
         if self.s.fuse_bus_speed and speed_hint_rpm is not None and math.isfinite(speed_hint_rpm):
             sd = self.s.speed_meas_std_rpm * math.pi / 30.0
-            kf.update(np.array([speed_hint_rpm * math.pi / 30.0]), R=np.array([[sd * sd]]), H=np.array([[0.0, 1.0, 0.0]]))
+            z_speed, r_speed = speed_hint_rpm * math.pi / 30.0, sd * sd
+        if z_angle is not None and z_speed is not None:
+            kf.dim_z = 2  # filterpy checks z against dim_z
+            kf.update(np.array([z_angle, z_speed]), R=np.array([[r_angle, 0.0], [0.0, r_speed]]), H=_H_BOTH)
+        elif z_angle is not None:
+            kf.dim_z = 1
+            kf.update(np.array([z_angle]), R=np.array([[r_angle]]), H=_H_ANGLE)
+        elif z_speed is not None:
+            kf.dim_z = 1
+            kf.update(np.array([z_speed]), R=np.array([[r_speed]]), H=_H_SPEED)
         # The crank does not turn backwards under the starter or combustion:
         # project the state onto omega >= 0 (constrained KF by estimate projection).
         if kf.x[1] < 0.0:
@@ -224,7 +257,7 @@ def ocv_V(battery: BatteryModel, soc: float) -> float:
 def docv_dsoc_V(battery: BatteryModel, soc: float) -> float:
     """Slope of the OCV table at ``soc`` (the segment's slope; end segments beyond the table)."""
     pts = battery.soc_points
-    i = int(np.clip(np.searchsorted(pts, soc, side="right") - 1, 0, len(pts) - 2))
+    i = min(max(bisect.bisect_right(pts, soc) - 1, 0), len(pts) - 2)  # np.clip on a scalar: ~0.5 ms
     return (battery.ocv_V[i + 1] - battery.ocv_V[i]) / (pts[i + 1] - pts[i])
 
 

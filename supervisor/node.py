@@ -48,6 +48,14 @@ REQUIRED = ("PLANT_CRANK", "PLANT_ELEC", "PLANT_OPERATOR", "PLANT_MACHINE", "ET1
 STARTER_INPUTS = ("PLANT_CRANK", "PLANT_ELEC")
 FUEL_INPUTS = ("PLANT_CRANK",)
 START_PHASE_CODE = {"idle": 0, "cranking": 1, "handover": 2, "running": 3, "failed": 4}
+_STARTER_INPUTS = frozenset(STARTER_INPUTS)
+_FUEL_INPUTS = frozenset(FUEL_INPUTS)
+_NO_SIGNALS: dict[str, float | int | None] = {}
+
+
+def _num(v: float | int | None, default: float) -> float:
+    """A received signal as float; ``default`` when never received or J1939 "not available"."""
+    return default if v is None else float(v)
 
 
 @dataclass(frozen=True)
@@ -212,20 +220,25 @@ class SupervisorNode:
                 return True
         return False
 
+    def _signals(self, msg: str) -> dict[str, float | int | None]:
+        d = self.monitor.latest.get(msg)
+        return d.signals if d is not None else _NO_SIGNALS
+
     def measurement(self, now: float) -> EngineMeasurement:
-        sync = self._value("PLANT_CRANK", "CrankSync", 0.0) > 0.5
+        crank, elec = self._signals("PLANT_CRANK"), self._signals("PLANT_ELEC")
+        sync = _num(crank.get("CrankSync"), 0.0) > 0.5
         return EngineMeasurement(
             t_s=now,
-            crank_angle_deg=self._value("PLANT_CRANK", "CrankAngle", math.nan) if sync else math.nan,
-            engine_speed_rpm=self._value("PLANT_CRANK", "EngineSpeedHr", 0.0),
-            starter_current_A=self._value("PLANT_ELEC", "StarterCurrent", 0.0),
-            starter_speed_rpm=self._value("PLANT_ELEC", "StarterSpeed", 0.0),
-            solenoid_feedback=self._value("PLANT_ELEC", "SolenoidFb", 0.0) > 0.5,
-            battery_voltage_V=self._value("PLANT_ELEC", "BatteryVoltage", math.nan),
-            battery_current_A=self._value("PLANT_ELEC", "BatteryCurrent", 0.0),
-            coolant_temp_C=self._value("ET1", "EngCoolantTemp", math.nan),
-            load_demand=self._value("PLANT_MACHINE", "HydraulicDemand", 0.0),
-            pinion_engaged=self._value("PLANT_ELEC", "PinionEngaged", 0.0) > 0.5,
+            crank_angle_deg=_num(crank.get("CrankAngle"), math.nan) if sync else math.nan,
+            engine_speed_rpm=_num(crank.get("EngineSpeedHr"), 0.0),
+            starter_current_A=_num(elec.get("StarterCurrent"), 0.0),
+            starter_speed_rpm=_num(elec.get("StarterSpeed"), 0.0),
+            solenoid_feedback=_num(elec.get("SolenoidFb"), 0.0) > 0.5,
+            battery_voltage_V=_num(elec.get("BatteryVoltage"), math.nan),
+            battery_current_A=_num(elec.get("BatteryCurrent"), 0.0),
+            coolant_temp_C=_num(self._signals("ET1").get("EngCoolantTemp"), math.nan),
+            load_demand=_num(self._signals("PLANT_MACHINE").get("HydraulicDemand"), 0.0),
+            pinion_engaged=_num(elec.get("PinionEngaged"), 0.0) > 0.5,
         )
 
     def tick(self, now_s: float | None = None) -> list[can.Message]:
@@ -237,19 +250,19 @@ class SupervisorNode:
         stale = self.monitor.stale(now)
         invalid = self._invalid(now)
         meas = self.measurement(now)
-        v = self.monitor.value
+        op = self._signals("PLANT_OPERATOR")
         ess_in = EssInputs(
             t_s=now,
             engine_speed_rpm=meas.engine_speed_rpm,
-            key=int(self._value("PLANT_OPERATOR", "KeySwitch", 0.0)),
-            joystick_left_x=self._value("PLANT_OPERATOR", "JoyLeftX", 0.0),
-            joystick_left_y=self._value("PLANT_OPERATOR", "JoyLeftY", 0.0),
-            joystick_right_x=self._value("PLANT_OPERATOR", "JoyRightX", 0.0),
-            joystick_right_y=self._value("PLANT_OPERATOR", "JoyRightY", 0.0),
-            travel_left=self._value("PLANT_OPERATOR", "TravelLeft", 0.0),
-            travel_right=self._value("PLANT_OPERATOR", "TravelRight", 0.0),
-            lock_lever_engaged=bool(v("PLANT_OPERATOR", "LockLever")),
-            seat_occupied=bool(v("PLANT_OPERATOR", "SeatSwitch")),
+            key=int(_num(op.get("KeySwitch"), 0.0)),
+            joystick_left_x=_num(op.get("JoyLeftX"), 0.0),
+            joystick_left_y=_num(op.get("JoyLeftY"), 0.0),
+            joystick_right_x=_num(op.get("JoyRightX"), 0.0),
+            joystick_right_y=_num(op.get("JoyRightY"), 0.0),
+            travel_left=_num(op.get("TravelLeft"), 0.0),
+            travel_right=_num(op.get("TravelRight"), 0.0),
+            lock_lever_engaged=bool(op.get("LockLever")),
+            seat_occupied=bool(op.get("SeatSwitch")),
             hydraulic_demand_frac=meas.load_demand,
             soc_estimate=self._soc_est,
             battery_voltage_V=meas.battery_voltage_V,
@@ -293,13 +306,13 @@ class SupervisorNode:
 
         # safety gate (falls to the safe side)
         gated = False
-        starter_inputs_ok = not (stale & set(STARTER_INPUTS)) and not invalid
-        pinion_in = self._value("PLANT_ELEC", "PinionEngaged", 0.0) > 0.5
+        starter_inputs_ok = not (stale & _STARTER_INPUTS) and not invalid
+        pinion_in = bool(meas.pinion_engaged)
         engage_ok = out.pinion_engage_permitted or (pinion_in and out.starter_permitted)
         if (cmd.solenoid or cmd.starter_torque_cmd_Nm > 0.0) and not (out.starter_permitted and engage_ok and starter_inputs_ok):
             cmd = replace(cmd, solenoid=False, starter_torque_cmd_Nm=0.0)
             gated = True
-        if cmd.injection_enable and (stale & set(FUEL_INPUTS) or req in ("stop", "off")):
+        if cmd.injection_enable and (stale & _FUEL_INPUTS or req in ("stop", "off")):
             cmd = replace(cmd, injection_enable=False, fuel_mass_mg_per_stroke=0.0)
         if stale and not self.fault_reported:
             log.warning("t=%.3f s inputs stale: %s; starter withheld", now, ", ".join(sorted(stale)))

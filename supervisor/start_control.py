@@ -126,13 +126,30 @@ class EngineCommand:
 # ============================================================== inverse model
 
 
-def _cyl_geometry(p: ControllerParams) -> tuple[float, float, float, float]:
+_GEOMETRY: dict[int, tuple[object, tuple[float, float, float, float, float]]] = {}
+
+
+def _geometry(p: ControllerParams) -> tuple[float, float, float, float, float]:
+    """(crank radius, piston area, clearance volume, conrod ratio lambda, V at IVC), from ``p.engine``.
+
+    Cached per engine-parameter object (frozen, so the values cannot change under
+    the cache): the inverse model runs twice per control period."""
     e = p.engine
+    hit = _GEOMETRY.get(id(e))
+    if hit is not None and hit[0] is e:
+        return hit[1]
     r = e.stroke_m / 2.0
     a_pis = math.pi * e.bore_m**2 / 4.0
     v_d = a_pis * e.stroke_m
     v_clear = v_d / (e.compression_ratio - 1.0)
-    return r, a_pis, v_clear, e.conrod_length_m / r
+    lam = e.conrod_length_m / r
+    g = (r, a_pis, v_clear, lam, _volume(math.radians(e.ivc_deg), v_clear, e.compression_ratio, lam))
+    _GEOMETRY[id(e)] = (e, g)
+    return g
+
+
+def _cyl_geometry(p: ControllerParams) -> tuple[float, float, float, float]:
+    return _geometry(p)[:4]
 
 
 def _volume(theta: float, v_clear: float, c_com: float, lam: float) -> float:
@@ -160,9 +177,8 @@ def motored_pressures_Pa(theta_deg: float, p: ControllerParams) -> list[float]:
     window the cylinder is at the intake pressure.
     """
     e = p.engine
-    _, _, v_clear, lam = _cyl_geometry(p)
+    _, _, v_clear, lam, v_ivc = _geometry(p)
     ivc, evo = math.radians(e.ivc_deg), math.radians(e.evo_deg)
-    v_ivc = _volume(ivc, v_clear, e.compression_ratio, lam)
     out = []
     for tdc in e.cylinder_tdc_deg:
         th = _local_angle_rad(theta_deg, tdc)
@@ -226,7 +242,11 @@ class MotoredCylinders:
 
     @property
     def from_rest(self) -> bool:
-        return any(r is not None for r in self._ref)
+        """Some cylinder still compresses from its rest charge."""
+        for r in self._ref:
+            if r is not None:
+                return True
+        return False
 
     def pressures_Pa(self, theta_deg: float) -> list[float]:
         e = self.p.engine
