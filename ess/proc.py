@@ -4,8 +4,10 @@ plant, node or decision logic."""
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
+import os
 import signal
 import socket
 from typing import Any
@@ -37,6 +39,58 @@ def raise_receive_buffer(bus: can.BusABC, nbytes: int) -> int | None:
     got = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
     log.debug("receive buffer %d bytes (asked %d)", got, nbytes)
     return got
+
+
+
+def set_realtime_priority(priority: int) -> bool:
+    """Run this process under SCHED_FIFO at ``priority`` (1-99); 0 leaves the scheduling alone.
+
+    A real-time control loop on a shared machine is otherwise preempted by any
+    busy process for a scheduler time slice (milliseconds, longer than the 2 ms
+    period).  The kernel's RT throttling (``sched_rt_runtime_us``, 95 % by
+    default) keeps the rest of the system alive, and both loops block in
+    ``recv`` between frames.  Needs root, CAP_SYS_NICE or ``LimitRTPRIO``
+    (systemd); without it a warning says so and the loop runs at normal priority.
+    """
+    if priority <= 0:
+        return False
+    policy = getattr(os, "SCHED_FIFO", None)
+    if policy is None or not hasattr(os, "sched_setscheduler"):
+        log.warning("real-time priority %d asked for, but this platform has no SCHED_FIFO: normal scheduling", priority)
+        return False
+    try:
+        os.sched_setscheduler(0, policy, os.sched_param(priority))
+    except PermissionError:
+        log.warning(
+            "real-time priority %d refused (needs root, CAP_SYS_NICE or LimitRTPRIO=%d): normal scheduling, "
+            "expect deadline misses on a loaded machine",
+            priority,
+            priority,
+        )
+        return False
+    except OSError as exc:
+        log.warning("real-time priority %d not set (%s): normal scheduling", priority, exc)
+        return False
+    log.info("running under SCHED_FIFO priority %d", priority)
+    return True
+
+
+
+def freeze_heap() -> int:
+    """Collect once and move every object alive now to the permanent generation (``gc.freeze``).
+
+    A loop that allocates per frame triggers the cyclic collector often, and a
+    full (generation 2) collection walks the whole heap - numpy, scipy, numba
+    and cantools leave ~10^5-10^6 objects after import, which is milliseconds
+    per walk, longer than a control period.  Frozen, those objects are never
+    scanned again; what the loop itself allocates is still collected.  Call
+    after set-up, before the loop.  Returns the number of objects frozen.
+    """
+    gc.collect()
+    gc.freeze()
+    n = gc.get_freeze_count()
+    log.debug("froze %d objects out of the cyclic collector's reach", n)
+    return n
 
 
 def rss_kB() -> int:

@@ -49,10 +49,10 @@ from ess.bus import add_bus_arguments, open_bus, settings_from_args
 from ess.config import load, param
 from ess.errors import UserError
 from ess.messages import Decoded, load_bus_config, load_codec
-from ess.proc import StopFlag, percentiles_us, raise_receive_buffer, rss_kB
+from ess.proc import StopFlag, freeze_heap, percentiles_us, raise_receive_buffer, rss_kB, set_realtime_priority
 from plant_sim.node import OperatorFrame, OperatorSource, PlantNode, idle_operator
 from plant_sim.params import load_plant_params
-from plant_sim.plant import InitialConditions, Plant
+from plant_sim.plant import ActuatorCommand, InitialConditions, Plant, PlantInputs
 
 log = logging.getLogger(__name__)
 
@@ -77,6 +77,7 @@ class PlantLoopParams:
     supervisor_wait_s: float = param(0.1, 3600.0)
     receive_buffer_bytes: int = param(0, 1 << 28)
     overrun_threshold_s: float = param(0.0001, 1.0)
+    realtime_priority: int = param(0, 99)
 
 
 @dataclass(frozen=True)
@@ -228,6 +229,37 @@ def build_plant_node(
 # --------------------------------------------------------------------------- helpers
 
 
+def warm_up_plant(node: PlantNode) -> float:
+    """Run every compiled path of the plant once on a spare copy; returns the wall seconds it took.
+
+    numba loads each compiled function from its on-disk cache at its first call
+    (and compiles it when the cache is cold): 5-12 ms each, measured, at the
+    first crank step, the first mean-value step and the first switch between
+    them.  In real time that is several lost periods in the middle of a run, so
+    the loop pays it here, before the first frame: the spare plant cranks with
+    the ESS motor and with the battery starter, fires, runs on the mean-value
+    model and switches back.  The node's own plant is not touched.
+    """
+    t0 = time.perf_counter()
+    spare = Plant(node.plant.params, seed=0, initial=InitialConditions(engine_speed_rpm=850.0))
+    inputs = PlantInputs()
+    dt = node.dt
+    torque = ActuatorCommand(True, "torque", 10.0, False, 0.0)
+    battery = ActuatorCommand(True, "battery", 0.0, False, 0.0)
+    fire = ActuatorCommand(False, "torque", 0.0, True, 20.0)
+    for resolution, cmd in (("crank", fire), ("mean", fire), ("crank", fire), ("mean", ActuatorCommand(False, "torque", 0.0, False, 0.0))):
+        spare.set_resolution(resolution)
+        for _ in range(10):
+            spare.step(cmd, inputs, dt)
+    spare = Plant(node.plant.params, seed=0, initial=InitialConditions())
+    spare.set_resolution("auto")
+    for cmd in (torque, battery):
+        for _ in range(10):
+            spare.step(cmd, inputs, dt)
+    spare.true_state()
+    return time.perf_counter() - t0
+
+
 # --------------------------------------------------------------------------- the loop
 
 
@@ -293,6 +325,8 @@ class PlantLoop:
         self.command_timeouts = 0
         self.overruns = 0
         self.rtt_s: list[float] = []
+        self.step_s: list[float] = []  # real time: wall time of step + send + bookkeeping
+        self.late_s: list[float] = []  # real time: how late after its period boundary each step began
         self.echo_lag: dict[int, int] = {}
         self._t_crank_sent = 0.0
         self.last_command_step: int | None = None  # the step that last executed a fresh command
@@ -445,9 +479,13 @@ class PlantLoop:
                     t_next = time.perf_counter()
             if node.command_pending:
                 self.last_command_step = node.step_k + 1
+            t_step = time.perf_counter()
             frames = node.step()
             self._send(frames)
             self._observe(k)
+            if len(self.step_s) < 100_000:  # bounded: a soak must not grow
+                self.step_s.append(time.perf_counter() - t_step)
+                self.late_s.append(max(late, 0.0))
             k += 1
             t_next += dt
         return k
@@ -469,6 +507,8 @@ class PlantLoop:
             "overruns": self.overruns,
             "echo_lag_steps": {str(k): v for k, v in sorted(self.echo_lag.items())},
             "round_trip": percentiles_us(self.rtt_s),
+            "step_wall": percentiles_us(self.step_s),
+            "step_late": percentiles_us(self.late_s),
             "frames_sent": self.frames_sent,
             "frames_received": self.frames_received,
             "frames_dropped_injected": self.frames_dropped,
@@ -534,6 +574,7 @@ def main(args: argparse.Namespace) -> int:
     bus = open_bus(settings)
     try:
         raise_receive_buffer(bus, params.receive_buffer_bytes)
+        rt = params.mode == "realtime" and set_realtime_priority(params.realtime_priority)
         loop = PlantLoop(
             node,
             bus,
@@ -545,10 +586,13 @@ def main(args: argparse.Namespace) -> int:
             rss_every_s=args.rss_every_s,
         )
         log.info("plant: %s, operator %s, %.1f s, %s", params.mode, args.operator, args.duration_s, settings.describe())
+        log.info("plant warm-up (compiled paths loaded) %.0f ms", 1e3 * warm_up_plant(node))
+        freeze_heap()  # no full-heap collector walks inside the loop
         summary = loop.run(args.duration_s)
     finally:
         bus.shutdown()
     summary["operator"] = args.operator
+    summary["realtime_priority"] = params.realtime_priority if rt else 0
     summary["seed"] = args.seed
     summary["bus"] = settings.describe()
     log.info(

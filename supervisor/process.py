@@ -41,7 +41,7 @@ from typing import Any
 import can
 
 from ess import paths
-from ess.proc import StopFlag, percentiles_us, raise_receive_buffer
+from ess.proc import StopFlag, freeze_heap, percentiles_us, raise_receive_buffer, set_realtime_priority
 from ess.bus import add_bus_arguments, open_bus, settings_from_args
 from ess.config import load, param
 from ess.errors import UserError
@@ -62,6 +62,7 @@ class SupervisorLoopParams:
     silence_timeout_s: float = param(0.0005, 10.0)
     lockstep_silence_timeout_s: float = param(0.001, 60.0)
     receive_buffer_bytes: int = param(0, 1 << 28)
+    realtime_priority: int = param(0, 99)
 
 
 def load_supervisor_loop_params(*files: str | Path, overrides: dict[str, Any] | None = None) -> SupervisorLoopParams:
@@ -324,14 +325,16 @@ def main(args: argparse.Namespace) -> int:
     loop = SupervisorLoop(node, bus, params, rx_drop_frac=args.rx_drop_frac, seed=args.drop_seed, stop=stop)
     try:
         raise_receive_buffer(bus, params.receive_buffer_bytes)
+        rt = mode == "realtime" and set_realtime_priority(params.realtime_priority)
         log.info("supervisor: %s, %s", mode, settings.describe())
+        freeze_heap()  # no full-heap collector walks inside the loop
         loop.run(args.max_wall_s)
     finally:
         try:
             loop.shutdown_safe()
         finally:
             bus.shutdown()
-    summary = {"mode": mode, "bus": settings.describe(), **loop.summary()}
+    summary = {"mode": mode, "bus": settings.describe(), "realtime_priority": params.realtime_priority if rt else 0, **loop.summary()}
     log.info(
         "supervisor done: %d ticks (%d silent), rejected %s, ignored %d",
         loop.ticks,

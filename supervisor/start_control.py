@@ -671,6 +671,7 @@ class StartManager:
         self.pi = AdaptivePI(params.adaptive)
         self.pid = InjectionPid(params.pid, params.fuel_map)
         self._cycle_means = _cycle_mean_terms(params)
+        self._hold_cache: tuple[float, tuple[float, float, float]] | None = None
         self._pulse_min_Nm, self._pulse_max_Nm = _pulse_range(params, self._cycle_means)
         self.phase: Phase = "idle"
         self.reason = ""
@@ -757,8 +758,22 @@ class StartManager:
         w = max(omega_rad_s, 0.0)
         avail = st.torque_max_Nm if w <= 0.0 else min(st.torque_max_Nm, st.power_max_W / (w * rg))
         temp = self._temp_at_start if math.isfinite(self._temp_at_start) else 25.0
-        hold = inverse_model(math.nan, w, 0.0, temp, self.p, cycle_means=self._cycle_means).tau_S_Nm
+        c0, c1, c2 = self._hold_coefficients(temp)
+        hold = c0 + (c1 + c2 * w) * w
         return self.p.profile.envelope_fraction * (avail - hold) * rg / self.p.crank_inertia_kgm2(pinion_engaged=True)
+
+    def _hold_coefficients(self, temp_C: float) -> tuple[float, float, float]:
+        """eq. (42) with the cycle means at zero acceleration is a quadratic in omega >= 0
+        (eq. (17): kfr1 + kfr2 w + kfr3 w|w|); its coefficients from three exact evaluations,
+        cached per temperature - the speed profile asks for the envelope ~10^3 times per start."""
+        hit = self._hold_cache
+        if hit is not None and hit[0] == temp_C:
+            return hit[1]
+        h0, h1, h2 = (inverse_model(math.nan, w, 0.0, temp_C, self.p, cycle_means=self._cycle_means).tau_S_Nm for w in (0.0, 1.0, 2.0))
+        c2 = 0.5 * (h2 - 2.0 * h1 + h0)
+        coeffs = (h0, h1 - h0 - c2, c2)
+        self._hold_cache = (temp_C, coeffs)
+        return coeffs
 
     # ------------------------------------------------------------ internals
 

@@ -83,8 +83,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "supervisor_latency_us": s.get("latency"),
             "target_latency_p99_us_max": 1000.0,
             "plant_round_trip_us": p.get("round_trip"),
+            "plant_step_us": p.get("step_wall"),
+            "plant_step_late_us": p.get("step_late"),
             "supervisor_silent_ticks": s.get("silent_ticks"),
             "stops": s.get("stops"),
+            "realtime_priority": {"plant": p.get("realtime_priority"), "supervisor": s.get("realtime_priority")},
         }
     nom = nominal_bus_load(load_codec(), args.bitrate)
     out["bus_load"] = {
