@@ -134,6 +134,7 @@ class PlantNode:
         self.deadline_misses = 0
         self.stale_echoes = 0
         self._next_due: dict[str, float] = {name: 0.0 for name, md in codec.by_name.items() if md.sender == "PLANT"}
+        self._next_slow = 0.0  # earliest next due time of the messages other than PLANT_CRANK
         self._fuel_g_prev = 0.0
         self._fuel_t_prev = 0.0
         self._fuel_rate_L_h = 0.0
@@ -195,6 +196,29 @@ class PlantNode:
     def _frames(self, r: SensorReadings, op: OperatorFrame) -> list[can.Message]:
         t = self.t_s
         out: list[can.Message] = []
+        if t + 1e-9 >= self._next_slow:  # one of the slower messages is due
+            self._slow_frames(r, op, out)
+            self._next_slow = min(v for k, v in self._next_due.items() if k != "PLANT_CRANK")
+        angle = r.crank_angle_deg
+        synced = angle is not None and math.isfinite(angle)
+        self._due("PLANT_CRANK")
+        out.append(
+            self.tx.frame(
+                "PLANT_CRANK",
+                {
+                    "CrankSync": int(synced),
+                    "CrankAngle": _clip(angle, 0.0, 719.9875) if synced else 0.0,
+                    "EngineSpeedHr": _clip(r.engine_speed_rpm, -4000.0, 4000.0),
+                    "PlantStep": self.step_k & 0xFFFF,
+                },
+                t,
+            )
+        )
+        return out
+
+    def _slow_frames(self, r: SensorReadings, op: OperatorFrame, out: list[can.Message]) -> None:
+        """The messages other than PLANT_CRANK that are due now, appended to ``out``."""
+        t = self.t_s
         frame = self.tx.frame
         if self._due("PLANT_ELEC"):
             out.append(
@@ -283,19 +307,3 @@ class PlantNode:
                     t,
                 )
             )
-        angle = r.crank_angle_deg
-        synced = angle is not None and math.isfinite(angle)
-        self._due("PLANT_CRANK")
-        out.append(
-            frame(
-                "PLANT_CRANK",
-                {
-                    "CrankSync": int(synced),
-                    "CrankAngle": _clip(angle, 0.0, 719.9875) if synced else 0.0,
-                    "EngineSpeedHr": _clip(r.engine_speed_rpm, -4000.0, 4000.0),
-                    "PlantStep": self.step_k & 0xFFFF,
-                },
-                t,
-            )
-        )
-        return out

@@ -44,7 +44,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter
+from filterpy.kalman import KalmanFilter
 
 from supervisor.params import BatteryModel, CrankKalmanSettings, SocEstimatorSettings
 
@@ -250,8 +250,16 @@ class CrankKalman:
 
 
 def ocv_V(battery: BatteryModel, soc: float) -> float:
-    """Open-circuit voltage from the OCV(SoC) table (linear, clamped at the ends)."""
-    return float(np.interp(soc, battery.soc_points, battery.ocv_V))
+    """Open-circuit voltage from the OCV(SoC) table (linear, clamped at the ends; as numpy.interp)."""
+    pts, ocv = battery.soc_points, battery.ocv_V
+    if soc <= pts[0]:
+        return float(ocv[0])
+    if soc >= pts[-1]:
+        return float(ocv[-1])
+    if soc != soc:
+        return math.nan
+    i = bisect.bisect_right(pts, soc) - 1
+    return ocv[i] + (ocv[i + 1] - ocv[i]) * (soc - pts[i]) / (pts[i + 1] - pts[i])
 
 
 def docv_dsoc_V(battery: BatteryModel, soc: float) -> float:
@@ -280,23 +288,29 @@ class SocEstimator:
         V       = OCV(SoC) - R0 I - V1
 
     The state transition is linear (exact discretisation with the current held
-    over the interval), the measurement is nonlinear through the OCV map.
+    over the interval), the measurement is nonlinear through the OCV map.  The
+    EKF step runs on filterpy's ``KalmanFilter`` with the measurement linearised
+    at the prediction: ``H = dh/dx`` there and ``z' = z - h(x) + H x``, so the
+    innovation is ``z - h(x)`` - the EKF update exactly.  (filterpy's
+    ``ExtendedKalmanFilter.update`` computes the same with ``scipy.linalg.inv``
+    and a ``deepcopy`` of z: ~150 us a call, measured, against ~25 us.)
     """
 
     def __init__(self, battery: BatteryModel, settings: SocEstimatorSettings) -> None:
         self.b = battery
         self.s = settings
-        self.ekf = ExtendedKalmanFilter(dim_x=2, dim_z=1, dim_u=1)
+        self.ekf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
+        self.ekf.inv = _inv_small
         self.ekf.x = np.array([settings.initial_soc, 0.0])
         self.ekf.P = np.diag([settings.initial_soc_std**2, 0.05**2])
         self.ekf.R = np.array([[settings.voltage_noise_std_V**2]])
         self._t: float | None = None
         self._i_last = 0.0
 
-    def _hx(self, x: np.ndarray, current_A: float) -> np.ndarray:
-        return np.array([ocv_V(self.b, float(x[0])) - self.b.internal_resistance_ohm * current_A - float(x[1])])
+    def _hx(self, x: np.ndarray, current_A: float) -> float:
+        return ocv_V(self.b, float(x[0])) - self.b.internal_resistance_ohm * current_A - float(x[1])
 
-    def _hj(self, x: np.ndarray, current_A: float) -> np.ndarray:  # noqa: ARG002 - filterpy passes hx args
+    def _hj(self, x: np.ndarray) -> np.ndarray:
         return np.array([[docv_dsoc_V(self.b, float(x[0])), -1.0]])
 
     def update(self, t_s: float, current_A: float, voltage_V: float) -> SocEstimate:
@@ -309,7 +323,7 @@ class SocEstimator:
                 a = math.exp(-dt / tau)
                 ekf.F = np.array([[1.0, 0.0], [0.0, a]])
                 ekf.B = np.array([[-dt / (3600.0 * self.b.capacity_Ah)], [self.b.polarisation_resistance_ohm * (1.0 - a)]])
-                ekf.Q = np.diag([self.s.soc_process_std_per_sqrt_s**2 * dt, self.s.polarisation_process_std_V_per_sqrt_s**2 * dt])
+                ekf.Q = np.array([[self.s.soc_process_std_per_sqrt_s**2 * dt, 0.0], [0.0, self.s.polarisation_process_std_V_per_sqrt_s**2 * dt]])
                 ekf.predict(u=np.array([self._i_last]))
                 self._t = t_s
         else:
@@ -318,7 +332,9 @@ class SocEstimator:
         innov = 0.0
         charging_hard = current_A < -self.s.voltage_update_charge_max_A  # discharge positive
         if math.isfinite(voltage_V) and math.isfinite(current_A) and not charging_hard:
-            ekf.update(np.array([voltage_V]), self._hj, self._hx, args=(current_A,), hx_args=(current_A,))
-            innov = float(np.asarray(ekf.y).ravel()[0])
+            h = self._hj(ekf.x)
+            innov = voltage_V - self._hx(ekf.x, current_A)
+            z_lin = innov + float(h[0, 0] * ekf.x[0] + h[0, 1] * ekf.x[1])  # z - h(x) + H x
+            ekf.update(np.array([z_lin]), H=h)
         ekf.x[0] = min(max(float(ekf.x[0]), 0.0), 1.0)
         return SocEstimate(t_s, float(ekf.x[0]), math.sqrt(float(ekf.P[0, 0])), float(ekf.x[1]), innov)

@@ -114,7 +114,7 @@ def run_closed_loop(
     """
     rng = random.Random(seed)
     n_steps = int(round(duration_s / plant_node.dt))
-    rec: dict[str, list[float]] = {k: [] for k in SERIES}
+    rec: list[tuple[float, ...]] = []  # one row per recorded step, SERIES order
     sent = dropped = 0
     plant = plant_node.plant
 
@@ -138,43 +138,52 @@ def run_closed_loop(
             _record(rec, plant_node, supervisor, plant)
         if stop_when is not None and stop_when(supervisor, plant_node):
             break
-    series = {k: np.asarray(v, dtype=float) for k, v in rec.items()}
-    return LoopResult(series, plant_node, supervisor, sent, dropped)
+    return LoopResult(rows_to_series(rec), plant_node, supervisor, sent, dropped)
 
 
-def _record(rec: dict[str, list[float]], pn: PlantNode, sup: SupervisorNode, plant: Plant) -> None:
+def rows_to_series(rows: list[tuple[float, ...]]) -> dict[str, np.ndarray]:
+    """The rows :func:`_record` appended, as one float array per SERIES column."""
+    table = np.array(rows, dtype=float).reshape(len(rows), len(SERIES))
+    return {k: table[:, i].copy() for i, k in enumerate(SERIES)}
+
+
+def _record(rec: list[tuple[float, ...]], pn: PlantNode, sup: SupervisorNode, plant: Plant) -> None:
+    """Append one row (the columns of SERIES, in order)."""
     ts = plant.true_state()
     r = pn.last_readings
     op = pn.last_operator
     last = sup.last
     cmd = last.command if last is not None else None
-    a = rec
-    a["t_s"].append(ts.t_s)
-    a["engine_speed_rpm"].append(ts.engine_speed_rpm)
-    a["engine_speed_meas_rpm"].append(r.engine_speed_rpm if r is not None else math.nan)
-    a["starter_torque_cmd_Nm"].append(cmd.starter_torque_cmd_Nm if cmd else 0.0)
-    a["starter_torque_Nm"].append(ts.starter_torque_Nm)
-    a["starter_current_A"].append(ts.starter_current_A)
-    a["starter_energy_J"].append(ts.starter_energy_J)
-    a["battery_voltage_V"].append(ts.battery_voltage_V)
-    a["battery_current_A"].append(ts.battery_current_A)
-    a["soc"].append(ts.soc)
-    a["soc_estimate"].append(last.soc_estimate if last else math.nan)
-    a["fuel_used_g"].append(ts.fuel_used_g)
-    a["fuel_cmd_mg"].append(cmd.fuel_mass_mg_per_stroke if cmd and cmd.injection_enable else 0.0)
-    a["injection_enable"].append(float(bool(cmd and cmd.injection_enable)))
-    a["solenoid"].append(float(bool(cmd and cmd.solenoid)))
-    a["pinion_engaged"].append(float(ts.pinion_engaged))
-    a["ess_state"].append(float(int(last.ess.state)) if last else 0.0)
-    a["inhibit"].append(float(int(last.ess.inhibit)) if last else 0.0)
-    a["restart_reason"].append(float(int(last.ess.restart_reason)) if last else 0.0)
-    a["start_phase"].append(float(START_PHASE_CODE.get(last.start_phase, 0)) if last else 0.0)
-    a["hydraulic_demand"].append(op.hydraulic_demand_frac if op else 0.0)
-    a["load_torque_Nm"].append(op.load_torque_Nm if op else 0.0)
-    a["key"].append(float(op.key) if op else 0.0)
-    a["operator_active"].append(float(_operator_active(op)) if op else 0.0)
-    a["peak_cyl_pressure_bar"].append(max(ts.cylinder_pressure_Pa) / 1e5)
-    a["resolution_mean"].append(float(ts.resolution == "mean"))
+    rec.append(
+        (
+            ts.t_s,
+            ts.engine_speed_rpm,
+            r.engine_speed_rpm if r is not None else math.nan,
+            cmd.starter_torque_cmd_Nm if cmd else 0.0,
+            ts.starter_torque_Nm,
+            ts.starter_current_A,
+            ts.starter_energy_J,
+            ts.battery_voltage_V,
+            ts.battery_current_A,
+            ts.soc,
+            last.soc_estimate if last else math.nan,
+            ts.fuel_used_g,
+            cmd.fuel_mass_mg_per_stroke if cmd and cmd.injection_enable else 0.0,
+            float(bool(cmd and cmd.injection_enable)),
+            float(bool(cmd and cmd.solenoid)),
+            float(ts.pinion_engaged),
+            float(int(last.ess.state)) if last else 0.0,
+            float(int(last.ess.inhibit)) if last else 0.0,
+            float(int(last.ess.restart_reason)) if last else 0.0,
+            float(START_PHASE_CODE.get(last.start_phase, 0)) if last else 0.0,
+            op.hydraulic_demand_frac if op else 0.0,
+            op.load_torque_Nm if op else 0.0,
+            float(op.key) if op else 0.0,
+            float(_operator_active(op)) if op else 0.0,
+            max(ts.cylinder_pressure_Pa) / 1e5,
+            float(ts.resolution == "mean"),
+        )
+    )
 
 
 # --------------------------------------------------------------------------- building blocks

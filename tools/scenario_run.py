@@ -130,10 +130,9 @@ def run_scenario(
     op.pn = pn
     n_coarse = max(1, int(round(coarse_step_s / sup.dt)))
     total_steps = int(round((duration_s if duration_s is not None else sc.duration_s) / sup.dt))
-    rec: dict[str, list[float]] = {}
-    from tools.closed_loop import SERIES
+    from tools.closed_loop import rows_to_series
 
-    rec = {k: [] for k in SERIES}
+    rec: list[tuple[float, ...]] = []
     work: list[float] = []
     fine = coarse = 0
     mult = 1
@@ -174,7 +173,7 @@ def run_scenario(
         _record(rec, pn, sup, plant)
         work.append(float(op.last.work_requested) if op.last is not None else 0.0)
     wall = time.perf_counter() - t0
-    series = {k: np.asarray(v, dtype=float) for k, v in rec.items()}
+    series = rows_to_series(rec)
     series["fuel_used_L"] = series["fuel_used_g"] / (DIESEL_DENSITY_KG_PER_L * 1000.0)
     series["soc_frac"] = series["soc"]
     series["operator_input"] = np.asarray(work, dtype=float)
