@@ -147,17 +147,25 @@ def key_start_operator(op: OperatorParams) -> OperatorSource:
     return at
 
 
-def duty_cycle_operator(op: OperatorParams) -> OperatorSource:
-    """Repeating work and wait: ``cycle_work_s`` of work (joystick, hydraulic demand and load once
-    the engine is above ``engine_ready_speed_rpm``), then hands off with the lock lever engaged
-    for the rest of ``cycle_period_s`` - where the ESS stops the engine."""
+def duty_cycle_operator(op: OperatorParams, ess_state: Callable[[], str | None] = lambda: None) -> OperatorSource:
+    """Repeating work and wait: ``cycle_work_s`` of work (joystick; hydraulic demand and load once
+    the engine is ready), then hands off with the lock lever engaged for the rest of
+    ``cycle_period_s`` - where the ESS stops the engine.
+
+    Ready: above ``engine_ready_speed_rpm`` and, once the supervisor's ``SUP_ESS_STATUS`` has
+    been heard (``ess_state()`` gives its EssState name), in RUNNING or IDLE_COUNTDOWN - the
+    machine's pump controller keeps the pumps destroked while the ESS cranks, as the scenario
+    player does (plant_sim/operator.py).  A pump load at 700 rpm in the middle of a starter-only
+    crank (no fuel until the handover) holds the engine below the band until the crank times out.
+    """
 
     def at(t_s: float, engine_speed_rpm: float) -> OperatorFrame:
         phase = math.fmod(t_s, op.cycle_period_s)
         if phase < op.cycle_work_s:
             # the joystick swings (dig, swing, dump) but stays beyond the dead band
             joy = op.joystick_frac * (0.6 + 0.4 * math.sin(2.0 * math.pi * phase / 5.0))
-            ready = engine_speed_rpm >= op.engine_ready_speed_rpm
+            state = ess_state()
+            ready = engine_speed_rpm >= op.engine_ready_speed_rpm and state in (None, "RUNNING", "IDLE_COUNTDOWN")
             demand = op.work_demand_frac if ready else 0.0
             return _frame(op, 1, joy, False, demand, op.work_load_torque_Nm if ready else 0.0)
         return _frame(op, 1, 0.0, True, 0.0, 0.0)
@@ -216,14 +224,28 @@ def build_plant_node(
     plant = Plant(load_plant_params(*plant_config), seed=seed, initial=initial_conditions(operator, op))
     plant.set_resolution(resolution)
     bus_cfg = load_bus_config()
-    return PlantNode(
+    codec = load_codec()
+    holder: list[PlantNode] = []
+    state_names = next(s.choices for s in codec.by_name["SUP_ESS_STATUS"].signals if s.name == "EssState") or {}
+
+    def ess_state() -> str | None:
+        status = holder[0].last_status if holder else None
+        if status is None or status.get("EssState") is None:
+            return None
+        return state_names.get(int(status["EssState"]), "UNKNOWN")
+
+    factory = OPERATORS[operator][0]
+    source = duty_cycle_operator(op, ess_state) if factory is duty_cycle_operator else factory(op)
+    node = PlantNode(
         plant,
-        load_codec(),
-        OPERATORS[operator][0](op),
+        codec,
+        source,
         control_period_s,
         lockstep=lockstep,
         max_counter_delta=bus_cfg.monitor.max_counter_delta,
     )
+    holder.append(node)
+    return node
 
 
 # --------------------------------------------------------------------------- helpers
