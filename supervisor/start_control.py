@@ -719,12 +719,21 @@ class StartManager:
         t = meas.t_s if t_s is None else t_s
         dt = 0.0 if self._t_last is None else max(t - self._t_last, 0.0)
         self._t_last = t
-        est = self.kf.update(t, meas.crank_angle_deg, meas.engine_speed_rpm)
+        # The crank Kalman filter feeds the inverse model and the adaptive law, which act only
+        # while the starter cranks; outside a start nothing reads it, so it does not run (a
+        # third of the supervisor's time per period) and starts afresh at the next crank from
+        # the tooth angle and the bus speed (CrankKalman._init).
+        if self.phase in ("cranking", "handover") and self.method != "traditional":
+            est = self.kf.update(t, meas.crank_angle_deg, meas.engine_speed_rpm)
+        else:
+            if self.kf.synced:
+                self.kf.reset()
+            est = None
         if self.phase == "idle":
-            self.telemetry = StartTelemetry(t, "idle", omega_est_rad_s=est.omega_rad_s, theta_est_deg=est.theta_deg)
+            self.telemetry = StartTelemetry(t, "idle", omega_est_rad_s=meas.engine_speed_rpm * _RPM)
             return EngineCommand.stop()
         if self.phase == "failed":
-            self.telemetry = StartTelemetry(t, "failed", omega_est_rad_s=est.omega_rad_s)
+            self.telemetry = StartTelemetry(t, "failed", omega_est_rad_s=meas.engine_speed_rpm * _RPM)
             return EngineCommand.stop()
         if math.isnan(self._temp_at_start):
             self._temp_at_start = meas.coolant_temp_C
@@ -736,6 +745,7 @@ class StartManager:
         elif self.phase == "running":
             cmd = self._running(meas, t)
         else:
+            assert est is not None  # cranking or handover with the ESS motor
             cmd = self._ess_start(meas, est, t, dt)
         self._update_band(meas, t, dt)
         return cmd
