@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import logging
 from collections import Counter as _Counter
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -108,11 +108,19 @@ def crc8_j1850(data: bytes | bytearray | Iterable[int], init: int = 0xFF) -> int
     return crc ^ 0xFF
 
 
+_ID_CRC: dict[int, int] = {}  # CRC register after the 4 identifier bytes, per identifier
+
+
 def _frame_crc(frame_id: int, data: bytes | bytearray) -> int:
-    crc = 0xFF
+    """CRC-8 J1850 over the identifier (4 bytes, big-endian) then the payload after byte 0."""
     t = _CRC8_J1850
-    for b in frame_id.to_bytes(4, "big"):
-        crc = t[crc ^ b]
+    crc = _ID_CRC.get(frame_id)
+    if crc is None:
+        crc = 0xFF
+        for b in frame_id.to_bytes(4, "big"):
+            crc = t[crc ^ b]
+        if len(_ID_CRC) < 4096:  # bounded: foreign identifiers on a bus must not grow it
+            _ID_CRC[frame_id] = crc
     for b in data[1:]:
         crc = t[crc ^ b]
     return crc ^ 0xFF
@@ -262,6 +270,80 @@ class MessageCodec:
             for md in self.by_name.values()
         }
 
+        # straight-line fast paths, generated per message from the same plans (see _compile_*)
+        self._enc_fast: dict[str, Callable[..., bytes | None]] = {n: self._compile_encoder(n) for n in self.by_name}
+        self._dec_fast: dict[str, Callable[[int], tuple[dict[str, float | int | None], str | None]]] = {
+            n: self._compile_decoder(n) for n in self.by_name
+        }
+
+    # ------------------------------------------------------------------ generated fast paths
+    def _compile_encoder(self, name: str) -> Callable[..., bytes | None]:
+        """A function ``(values, counter) -> payload`` for message ``name``, or None for "take the
+        general path" - any value that is not a plain in-range number (a choice name, None, NaN,
+        out of range), a missing or extra signal, a missing counter.  The general path
+        (:meth:`_encode_general`) then encodes or raises the error that names the problem, so the
+        two can only differ in speed (tests/test_messages.py checks them against each other).
+
+        Generated as straight-line Python (one statement per signal, constants inlined): the
+        control loop encodes two frames per 2 ms period, and the loop over the plan cost ~8 us a
+        frame against ~2 us for this."""
+        md, sigs = self._enc[name]
+        lines = [f"def enc(values, counter):", f"    if len(values) != {sum(1 for t in sigs if t[3] == 0)}: return None"]
+        if md.protected:
+            lines.append("    if counter is None: return None")
+        lines.append(f"    word = {self._fill[name]}")
+        lines.append("    try:")
+        for sname, start, mask, kind, sd in sigs:
+            if kind == 1:
+                continue
+            if kind == 2:
+                lines.append(f"        word |= (counter & 0xF & {mask}) << {start}")
+                continue
+            lines.append(f"        v = float(values[{sname!r}])")
+            lines.append(f"        if not ({sd.enc_lo!r} <= v <= {sd.enc_hi!r}): return None")
+            lines.append(f"        raw = round((v - {sd.offset!r}) / {sd.scale!r})")
+            lines.append(f"        raw = {sd.raw_lo} if raw < {sd.raw_lo} else {sd.raw_hi} if raw > {sd.raw_hi} else raw")
+            lines.append(f"        word |= (raw & {mask}) << {start}")
+        lines.append("    except (KeyError, TypeError, ValueError):")
+        lines.append("        return None")
+        if md.protected:
+            lines.append(f"    data = bytearray(word.to_bytes({md.dlc}, 'little'))")
+            lines.append(f"    data[0] = _frame_crc({md.frame_id}, data)")
+            lines.append("    return bytes(data)")
+        else:
+            lines.append(f"    return word.to_bytes({md.dlc}, 'little')")
+        ns: dict[str, Any] = {"_frame_crc": _frame_crc}
+        exec("\n".join(lines), ns)  # noqa: S102 - generated from the DBC plans above, no outside text
+        return ns["enc"]
+
+    def _compile_decoder(self, name: str) -> Callable[[int], tuple[dict[str, float | int | None], str | None]]:
+        """A function ``(payload word) -> (physical values, first implausible signal or None)``
+        for message ``name``: the loops of :meth:`decode_raw` and :meth:`implausible_signal`
+        unrolled, constants inlined (same results; tests/test_messages.py)."""
+        md = self.by_name[name]
+        na_ok = not md.protected
+        lines = ["def dec(word):", "    out = {}", "    bad = None"]
+        for (sname, start, mask, signed_bit, scale, offset, as_int, na), sd in zip(self._dec[name], md.signals):
+            lines.append(f"    raw = (word >> {start}) & {mask}")
+            body = []
+            if signed_bit:
+                body.append(f"raw -= {signed_bit << 1} if raw & {signed_bit} else 0")
+            conv = f"raw * {scale!r} + {offset!r}"
+            body.append(f"v = int({conv})" if as_int else f"v = {conv}")
+            body.append(f"out[{sname!r}] = v")
+            body.append(f"if bad is None and not ({sd.enc_lo!r} <= v <= {sd.enc_hi!r}): bad = {sname!r}")
+            if na and na_ok:
+                lines.append(f"    if raw == {mask}:")
+                lines.append(f"        out[{sname!r}] = None")
+                lines.append("    else:")
+                lines.extend("        " + b for b in body)
+            else:
+                lines.extend("    " + b for b in body)
+        lines.append("    return out, bad")
+        ns: dict[str, Any] = {}
+        exec("\n".join(lines), ns)  # noqa: S102 - generated from the DBC plans above, no outside text
+        return ns["dec"]
+
     # ------------------------------------------------------------------ encode
     def encode(self, name: str, values: Mapping[str, Any], counter: int | None = None) -> bytes:
         """Pack physical ``values`` of message ``name`` into its payload.
@@ -277,6 +359,15 @@ class MessageCodec:
             Unknown message or signal, missing signal, or a value outside the
             DBC's [min, max] - values are never clamped.
         """
+        fast = self._enc_fast.get(name)
+        if fast is not None:
+            data = fast(values, counter)
+            if data is not None:
+                return data
+        return self._encode_general(name, values, counter)
+
+    def _encode_general(self, name: str, values: Mapping[str, Any], counter: int | None = None) -> bytes:
+        """:meth:`encode` through the plan, with every check and error message."""
         plan = self._enc.get(name)
         if plan is None:
             raise EncodeError(f"unknown message {name!r}")
@@ -333,6 +424,15 @@ class MessageCodec:
         In a J1939 standard message (unprotected) a signal of two or more bits
         whose raw value is all ones is "not available" and decodes as None.
         """
+        return self._dec_fast[md.name](int.from_bytes(data[: md.dlc], "little"))[0]
+
+    def decode_checked(self, md: MessageDef, data: bytes | bytearray) -> tuple[dict[str, float | int | None], str | None]:
+        """:meth:`decode_raw` and :meth:`implausible_signal` in one pass: (values, first signal
+        outside its DBC [min, max] or None)."""
+        return self._dec_fast[md.name](int.from_bytes(data[: md.dlc], "little"))
+
+    def _decode_general(self, md: MessageDef, data: bytes | bytearray) -> dict[str, float | int | None]:
+        """:meth:`decode_raw` through the plan (the reference of the generated decoder)."""
         word = int.from_bytes(data[: md.dlc], "little")
         out: dict[str, float | int | None] = {}
         na_ok = not md.protected
@@ -490,7 +590,7 @@ class Receiver:
             return self._reject("wrong_dlc", fid, ts, md.name, f"dlc {msg.dlc}, expected {md.dlc}")
         if md.protected and not self.codec.check_crc(md, data):
             return self._reject("bad_crc", fid, ts, md.name)
-        values = self.codec.decode_raw(md, data)
+        values, bad = self.codec.decode_checked(md, data)
         if md.protected:
             ctr = int(values[COUNTER_SIGNAL])
             last = self._last_counter.get(md.name)
@@ -501,7 +601,6 @@ class Receiver:
                     return self._reject("counter_repeat", fid, ts, md.name, f"counter {ctr}")
                 if delta > self.max_counter_delta:
                     return self._reject("counter_jump", fid, ts, md.name, f"counter {last} -> {ctr}")
-        bad = self.codec.implausible_signal(md, values)
         if bad is not None:
             return self._reject("implausible", fid, ts, md.name, f"{bad} = {values[bad]}")
         self.accepted[md.name] += 1

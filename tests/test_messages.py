@@ -199,3 +199,54 @@ def test_receiver_accept_list_ignores_other_known_messages() -> None:
 def test_dbc_loads_strict_and_matches_codec() -> None:
     db = cantools.database.load_file(str(dbc_path()), strict=True)
     assert {m.name for m in db.messages} == set(CODEC.by_name)
+
+
+def test_generated_fast_paths_equal_the_general_codec() -> None:
+    """encode/decode_raw run generated straight-line code per message; on any input - random
+    payloads, in-range values, NaN, None, choice names, out-of-range, missing and extra signals -
+    they give exactly what the plan-driven general path gives (bytes, values and types, or the
+    same EncodeError message)."""
+    import math
+    import random
+
+    from ess.messages import EncodeError, _frame_crc, crc8_j1850, load_codec
+
+    c = load_codec()
+    rng = random.Random(0)
+    for _ in range(5000):
+        md = rng.choice(list(c.by_name.values()))
+        data = bytes(rng.getrandbits(8) for _ in range(md.dlc))
+        a, b = c.decode_raw(md, data), c._decode_general(md, data)
+        assert a == b and all(type(a[k]) is type(b[k]) for k in a), md.name
+        assert c.decode_checked(md, data) == (b, c.implausible_signal(md, b)), md.name
+        if md.protected:
+            assert _frame_crc(md.frame_id, data) == crc8_j1850(md.frame_id.to_bytes(4, "big") + data[1:])
+        vals: dict[str, object] = {}
+        for sd in md.signals:
+            if md.protected and sd.name in ("Crc", "Counter"):
+                continue
+            r = rng.random()
+            if r < 0.02:
+                v: object = None
+            elif r < 0.04:
+                v = math.nan
+            elif r < 0.06 and sd.choices:
+                v = rng.choice(list(sd.choices.values()))
+            elif r < 0.08:
+                v = sd.maximum + 10 * sd.scale
+            else:
+                v = rng.uniform(sd.minimum, sd.maximum)
+            vals[sd.name] = v
+        if rng.random() < 0.03 and vals:
+            vals.pop(next(iter(vals)))
+        if rng.random() < 0.02:
+            vals["Bogus"] = 1.0
+        ctr = rng.randrange(16) if md.protected else None
+
+        def run(f):  # noqa: ANN001, ANN202
+            try:
+                return f(md.name, vals, ctr)
+            except EncodeError as e:
+                return ("error", str(e))
+
+        assert run(c.encode) == run(c._encode_general), (md.name, vals)
