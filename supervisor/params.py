@@ -49,6 +49,9 @@ class EngineModel:
     conrod_length_m: float = param(0.05, 1.0)
     compression_ratio: float = param(5.0, 30.0)
     polytropic_exponent: float = param(1.0, 1.45, doc="gamma of eq. (12) during cranking (heat loss makes it < 1.4)")
+    expansion_polytropic_exponent: float = param(
+        1.0, 1.7, doc="exponent of eq. (12) after TDC: the wall heat loss makes the motored expansion steeper than the compression"
+    )
     intake_pressure_Pa: float = param(5.0e4, 4.0e5)
     ambient_pressure_Pa: float = param(5.0e4, 1.2e5)
     ivc_deg: float = param(-270.0, -90.0, doc="intake valve closing, crank deg from compression TDC")

@@ -148,6 +148,26 @@ def _geometry(p: ControllerParams) -> tuple[float, float, float, float, float]:
     return g
 
 
+def _closed_pressure(e: object, th: float, p_ref: float, v_ref: float, th_ref: float, v_clear: float, lam: float) -> float:
+    """eq. (12) closed form for a closed cylinder at local angle ``th`` (rad, 0 = its TDC) that
+    held ``p_ref`` at volume ``v_ref`` (angle ``th_ref``): polytropic compression to TDC with
+    ``polytropic_exponent``, expansion after it with ``expansion_polytropic_exponent``.
+
+    Two exponents because the wall heat loss is not reversible: the gas loses heat on the way
+    up and on the way down, so the motored expansion falls faster than the compression rose
+    and the cycle's net indicated work is negative - the torque the starter must supply on
+    top of friction.  With one exponent eq. (12) is loss-free and eq. (42) under-predicts the
+    crank torque (tests/test_ctrl_closed_loop.py)."""
+    v = _volume(th, v_clear, e.compression_ratio, lam)  # type: ignore[attr-defined]
+    nc, ne = e.polytropic_exponent, e.expansion_polytropic_exponent  # type: ignore[attr-defined]
+    if th <= 0.0:
+        return p_ref * (v_ref / v) ** nc
+    if th_ref > 0.0:
+        return p_ref * (v_ref / v) ** ne
+    v_tdc = v_clear  # eq. (13) at theta = 0
+    return p_ref * (v_ref / v_tdc) ** nc * (v_tdc / v) ** ne
+
+
 def _cyl_geometry(p: ControllerParams) -> tuple[float, float, float, float]:
     return _geometry(p)[:4]
 
@@ -183,7 +203,7 @@ def motored_pressures_Pa(theta_deg: float, p: ControllerParams) -> list[float]:
     for tdc in e.cylinder_tdc_deg:
         th = _local_angle_rad(theta_deg, tdc)
         if ivc <= th <= evo:
-            out.append(e.intake_pressure_Pa * (v_ivc / _volume(th, v_clear, e.compression_ratio, lam)) ** e.polytropic_exponent)
+            out.append(_closed_pressure(e, th, e.intake_pressure_Pa, v_ivc, ivc, v_clear, lam))
         else:
             out.append(e.intake_pressure_Pa)
     return out
@@ -213,7 +233,7 @@ class MotoredCylinders:
 
     def __init__(self, p: ControllerParams) -> None:
         self.p = p
-        self._ref: list[tuple[float, float] | None] = [None] * p.engine.n_cylinders
+        self._ref: list[tuple[float, float, float] | None] = [None] * p.engine.n_cylinders  # (p, V, local angle) at rest
         self._theta: float | None = None  # unwrapped deg
 
     def start_from_rest(self, theta_rest_deg: float) -> None:
@@ -223,7 +243,7 @@ class MotoredCylinders:
         for c, tdc in enumerate(e.cylinder_tdc_deg):
             th = _local_angle_rad(theta_rest_deg, tdc)
             if math.radians(e.ivc_deg) <= th <= math.radians(e.evo_deg):
-                self._ref[c] = (e.ambient_pressure_Pa, _volume(th, v_clear, e.compression_ratio, lam))
+                self._ref[c] = (e.ambient_pressure_Pa, _volume(th, v_clear, e.compression_ratio, lam), th)
             else:
                 self._ref[c] = None
         self._theta = theta_rest_deg
@@ -258,7 +278,7 @@ class MotoredCylinders:
                 continue
             th = _local_angle_rad(theta_deg, tdc)
             if th <= math.radians(e.evo_deg) and th >= math.radians(e.ivc_deg):
-                out[c] = ref[0] * (ref[1] / _volume(th, v_clear, e.compression_ratio, lam)) ** e.polytropic_exponent
+                out[c] = _closed_pressure(e, th, ref[0], ref[1], ref[2], v_clear, lam)
             else:
                 out[c] = e.intake_pressure_Pa
         return out

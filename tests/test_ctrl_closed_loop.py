@@ -6,6 +6,7 @@ Reads the plant through its public API (``Plant(params).step(cmd, inputs, dt_s)`
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -59,21 +60,26 @@ def _crank_trace(overrides: dict | None = None, torque_Nm: float = 8.0, t_end: f
     return pp, np.array(rows)
 
 
-def _inverse_on_trace(pp, a: np.ndarray):  # noqa: ANN001
+# The controller's model with one polytropic exponent both ways: eq. (12) loss-free, as the
+# plant is with its heat loss switched off.
+CP_LOSS_FREE = dataclasses.replace(CP, engine=dataclasses.replace(CP.engine, expansion_polytropic_exponent=CP.engine.polytropic_exponent))
+
+
+def _inverse_on_trace(pp, a: np.ndarray, cp=CP):  # noqa: ANN001
     t, th, w = a[:, 0], a[:, 1], a[:, 2]
     alpha = np.gradient(w, t)
-    cyl = MotoredCylinders(CP)
+    cyl = MotoredCylinders(cp)
     cyl.start_from_rest(pp.engine.cyl1_initial_angle_deg % 720.0)
     out = []
     for k in range(len(t)):
         cyl.advance(th[k] % 720.0)
-        out.append(inverse_model(th[k] % 720.0, w[k], alpha[k], a[k, 5], CP, pressures_Pa=cyl.pressures_Pa(th[k] % 720.0)))
+        out.append(inverse_model(th[k] % 720.0, w[k], alpha[k], a[k, 5], cp, pressures_Pa=cyl.pressures_Pa(th[k] % 720.0)))
     return out
 
 
-def _balance_error(overrides: dict | None, torque_Nm: float) -> float:
+def _balance_error(overrides: dict | None, torque_Nm: float, cp=CP) -> float:  # noqa: ANN001
     pp, a = _crank_trace(overrides, torque_Nm=torque_Nm)
-    terms = _inverse_on_trace(pp, a)
+    terms = _inverse_on_trace(pp, a, cp)
     m = a[:, 4] > 0.5  # pinion engaged and clutch locked: the starter drives the crank
     assert m.sum() > 500  # > 1 s of cranking
     assert a[-1, 2] > 60.0  # a real crank (> 570 rpm at the end)
@@ -84,27 +90,34 @@ def _balance_error(overrides: dict | None, torque_Nm: float) -> float:
 
 @pytest.mark.parametrize("torque_Nm", [8.0, 10.0])
 def test_inverse_model_reproduces_the_plant_torque_balance_over_a_crank(torque_Nm: float) -> None:
-    """With the plant's own parameters and its true theta, omega, domega/dt, eq. (42) gives the
-    starter torque the plant needed over the crank within 5 % (mean over the crank).
-
-    The paper's inverse model has no in-cylinder heat loss, so this is checked on the plant
-    with its Woschni heat loss off (measured: 2.5 % at 8 N m, 3.9 % at 10 N m)."""
-    err = _balance_error({"combustion.heat_loss": False}, torque_Nm)
+    """With the plant's own parameters (its Woschni heat loss on) and its true theta, omega,
+    domega/dt, eq. (42) gives the starter torque the plant needed over the crank within 5 %
+    (mean over the crank; measured +0.3 % at 8 N m, -1.2 % at 10 N m).  The heat loss enters
+    eq. (12) as the steeper expansion exponent of config/controllers.toml."""
+    err = _balance_error(None, torque_Nm)
     assert abs(err) < 0.05, err
 
 
-def test_inverse_model_with_plant_heat_loss_under_predicts_by_a_known_margin() -> None:
-    """With the plant's heat loss on, the compression/expansion hysteresis is a net loss the
-    paper's eq. (42) does not contain: tau_S_hat is 6-7 % low (measured), to be absorbed by the
-    identified friction coefficients (`ess identify`, Table 3 test case 1).  Guard the size."""
-    err = _balance_error(None, 8.0)
-    assert -0.10 < err < 0.0, err
+@pytest.mark.parametrize("torque_Nm", [8.0, 10.0])
+def test_loss_free_inverse_model_balances_the_loss_free_plant(torque_Nm: float) -> None:
+    """The same balance with the plant's heat loss off and the controller's eq. (12) loss-free
+    (one exponent both ways; measured 2.5 % at 8 N m, 3.9 % at 10 N m)."""
+    err = _balance_error({"combustion.heat_loss": False}, torque_Nm, CP_LOSS_FREE)
+    assert abs(err) < 0.05, err
+
+
+def test_loss_free_inverse_model_under_predicts_the_plant_with_heat_loss() -> None:
+    """Why the expansion exponent is there: with one exponent (the paper's loss-free eq. (12))
+    on the plant with heat loss, tau_S_hat is 6-8 % low (measured) - the hysteresis loss of the
+    motored cycle is missing."""
+    err = _balance_error(None, 8.0, CP_LOSS_FREE)
+    assert -0.10 < err < -0.04, err
 
 
 def test_inverse_model_indicated_torque_is_exact_without_heat_loss() -> None:
     """Structure check: with the plant's heat loss off, eq. (11)-(13) + the from-rest tracker equal the plant's."""
     pp, a = _crank_trace({"combustion.heat_loss": False}, t_end=1.0)
-    terms = _inverse_on_trace(pp, a)
+    terms = _inverse_on_trace(pp, a, CP_LOSS_FREE)
     ind = np.array([x.indicated_Nm for x in terms])
     assert np.max(np.abs(ind - a[:, 6])) < 1e-3 * np.max(np.abs(a[:, 6]))
 

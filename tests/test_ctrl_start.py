@@ -220,6 +220,14 @@ def test_motored_pressure_at_tdc_is_the_closed_form_of_eq12() -> None:
     p_tdc = motored_pressures_Pa(e.cylinder_tdc_deg[0], P)[0]
     assert p_tdc == pytest.approx(e.intake_pressure_Pa * (v_ivc / vc) ** e.polytropic_exponent)
     assert 30e5 < p_tdc < 50e5  # a motored diesel at CR 16.7: 30-50 bar
+    # after TDC the expansion exponent: p = p_TDC (V_TDC / V)^n_e, V_TDC = the clearance volume
+    th = math.radians(60.0)
+    v60 = vc + 0.5 * vc * (e.compression_ratio - 1) * (1 + lam - math.cos(th) - math.sqrt(lam**2 - math.sin(th) ** 2))
+    p60 = motored_pressures_Pa(e.cylinder_tdc_deg[0] + 60.0, P)[0]
+    assert p60 == pytest.approx(p_tdc * (vc / v60) ** e.expansion_polytropic_exponent)
+    # and at the same volume before TDC the compression exponent: the expansion side is lower (net loss)
+    assert motored_pressures_Pa(e.cylinder_tdc_deg[0] - 60.0, P)[0] == pytest.approx(p_tdc * (vc / v60) ** e.polytropic_exponent)
+    assert p60 < motored_pressures_Pa(e.cylinder_tdc_deg[0] - 60.0, P)[0]
     del r
 
 
@@ -247,8 +255,11 @@ def test_no_sync_uses_the_cycle_mean() -> None:
     vals = np.array([inverse_model(float(x), 30.0, 50.0, 25.0, P).tau_S_Nm for x in th])
     nos = inverse_model(math.nan, 30.0, 50.0, 25.0, P).tau_S_Nm
     assert nos == pytest.approx(float(vals.mean()), rel=1e-3)
+    loss_free = dataclasses.replace(P, engine=dataclasses.replace(P.engine, expansion_polytropic_exponent=P.engine.polytropic_exponent))
+    ind = np.array([inverse_model(float(x), 30.0, 0.0, 25.0, loss_free).indicated_Nm for x in th])
+    assert abs(ind.mean()) < 0.01 * np.max(np.abs(ind))  # one exponent: the expansion gives back what the compression took
     ind = np.array([inverse_model(float(x), 30.0, 0.0, 25.0, P).indicated_Nm for x in th])
-    assert abs(ind.mean()) < 0.01 * np.max(np.abs(ind))  # polytropic compression gives back what it took
+    assert ind.mean() < -0.01 * np.max(np.abs(ind))  # the steeper expansion: a net loss over the cycle
 
 
 def test_motored_cylinders_from_rest() -> None:
