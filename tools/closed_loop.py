@@ -11,10 +11,12 @@ This harness imports both sides; neither side imports the other.
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import random
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -79,6 +81,23 @@ class LoopResult:
         }
 
 
+@contextmanager
+def frozen_heap() -> Iterator[None]:
+    """Keep the objects alive before the loop out of the cyclic collector's walks during it.
+
+    numpy, scipy, numba and cantools leave ~10^5-10^6 objects after import; each full
+    (generation 2) collection the loop's allocations trigger walks them all - tens of ms,
+    measured as a fifth of a 4 s closed-loop start.  ``gc.freeze`` parks them for the loop
+    and ``gc.unfreeze`` hands them back after it, so nothing is leaked: garbage among them
+    is collected as usual afterwards.  (The bus processes freeze once for good:
+    :func:`ess.proc.freeze_heap`.)"""
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def _operator_active(op: OperatorFrame, dead_band: float = 0.1) -> bool:
     return any(
         abs(x) > dead_band
@@ -129,15 +148,16 @@ def run_closed_loop(
                 continue
             to(f)
 
-    for k in range(n_steps):
-        frames = plant_node.step()
-        deliver(frames, supervisor.on_frame)
-        cmds = supervisor.tick()
-        deliver(cmds, plant_node.on_frame)
-        if k % record_every == 0:
-            _record(rec, plant_node, supervisor, plant)
-        if stop_when is not None and stop_when(supervisor, plant_node):
-            break
+    with frozen_heap():
+        for k in range(n_steps):
+            frames = plant_node.step()
+            deliver(frames, supervisor.on_frame)
+            cmds = supervisor.tick()
+            deliver(cmds, plant_node.on_frame)
+            if k % record_every == 0:
+                _record(rec, plant_node, supervisor, plant)
+            if stop_when is not None and stop_when(supervisor, plant_node):
+                break
     return LoopResult(rows_to_series(rec), plant_node, supervisor, sent, dropped)
 
 

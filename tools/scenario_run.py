@@ -34,7 +34,7 @@ from plant_sim.params import load_plant_params
 from plant_sim.plant import InitialConditions, Plant
 from supervisor.ess_logic import EssState
 from supervisor.node import SupervisorNode
-from tools.closed_loop import _record
+from tools.closed_loop import _record, frozen_heap
 
 log = logging.getLogger(__name__)
 
@@ -137,41 +137,42 @@ def run_scenario(
     fine = coarse = 0
     mult = 1
     t0 = time.perf_counter()
-    while pn.step_k < total_steps:
-        last = sup.last
-        steady = (
-            last is not None
-            and last.ess.state in COARSE_STATES
-            and sup.start.phase in ("idle", "running")
-            and not last.stale
-            and (
-                (plant.resolution == "mean" and last.ess.state in (EssState.RUNNING, EssState.IDLE_COUNTDOWN))
-                or (
-                    last.ess.state in (EssState.STOPPED, EssState.KEY_OFF)
-                    and abs(plant.true_state().engine_speed_rpm) < 1.0
+    with frozen_heap():  # the 1-hour runs allocate a row per step: no full-heap walks over the imports
+        while pn.step_k < total_steps:
+            last = sup.last
+            steady = (
+                last is not None
+                and last.ess.state in COARSE_STATES
+                and sup.start.phase in ("idle", "running")
+                and not last.stale
+                and (
+                    (plant.resolution == "mean" and last.ess.state in (EssState.RUNNING, EssState.IDLE_COUNTDOWN))
+                    or (
+                        last.ess.state in (EssState.STOPPED, EssState.KEY_OFF)
+                        and abs(plant.true_state().engine_speed_rpm) < 1.0
+                    )
                 )
             )
-        )
-        want = n_coarse if steady else 1
-        want = min(want, total_steps - pn.step_k)
-        if want != mult:
-            mult = want
-            sup.set_step_multiple(mult)
-        frames = pn.step(mult)
-        for f in frames:
-            if trace is not None:
-                trace.on_message_received(f)
-            sup.on_frame(f)
-        for f in sup.tick():
-            if trace is not None:
-                trace.on_message_received(f)
-            pn.on_frame(f)
-        if mult == 1:
-            fine += 1
-        else:
-            coarse += 1
-        _record(rec, pn, sup, plant)
-        work.append(float(op.last.work_requested) if op.last is not None else 0.0)
+            want = n_coarse if steady else 1
+            want = min(want, total_steps - pn.step_k)
+            if want != mult:
+                mult = want
+                sup.set_step_multiple(mult)
+            frames = pn.step(mult)
+            for f in frames:
+                if trace is not None:
+                    trace.on_message_received(f)
+                sup.on_frame(f)
+            for f in sup.tick():
+                if trace is not None:
+                    trace.on_message_received(f)
+                pn.on_frame(f)
+            if mult == 1:
+                fine += 1
+            else:
+                coarse += 1
+            _record(rec, pn, sup, plant)
+            work.append(float(op.last.work_requested) if op.last is not None else 0.0)
     wall = time.perf_counter() - t0
     series = rows_to_series(rec)
     series["fuel_used_L"] = series["fuel_used_g"] / (DIESEL_DENSITY_KG_PER_L * 1000.0)
