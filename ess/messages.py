@@ -607,6 +607,9 @@ class Receiver:
         return Decoded(md.name, ts, values)
 
 
+_NOTHING_STALE: frozenset[str] = frozenset()
+
+
 class ReceiveMonitor:
     """Marks expected messages stale after ``stale_after_periods`` missed periods.
 
@@ -640,7 +643,9 @@ class ReceiveMonitor:
         return (now - last) > self.stale_after_periods * self.periods_s[name] + 1e-9
 
     def stale(self, now: float) -> frozenset[str]:
-        return frozenset(n for n in self.periods_s if self.is_stale(n, now))
+        last_rx, k = self.last_rx, self.stale_after_periods
+        out = [n for n, period in self.periods_s.items() if (t := last_rx.get(n)) is None or (now - t) > k * period + 1e-9]
+        return frozenset(out) if out else _NOTHING_STALE
 
     def value(self, name: str, signal: str) -> float | int | None:
         d = self.latest.get(name)

@@ -213,6 +213,8 @@ class SupervisorNode:
         return default if v is None else float(v)
 
     def _invalid(self, now: float) -> bool:
+        if not self._last_reject_t:
+            return False
         hold = self.node_params.invalid_hold_s
         for name in REQUIRED:
             t = self._last_reject_t.get(name)
@@ -226,19 +228,20 @@ class SupervisorNode:
 
     def measurement(self, now: float) -> EngineMeasurement:
         crank, elec = self._signals("PLANT_CRANK"), self._signals("PLANT_ELEC")
-        sync = _num(crank.get("CrankSync"), 0.0) > 0.5
+        g, e = crank.get, elec.get
+        sync = _num(g("CrankSync"), 0.0) > 0.5
         return EngineMeasurement(
-            t_s=now,
-            crank_angle_deg=_num(crank.get("CrankAngle"), math.nan) if sync else math.nan,
-            engine_speed_rpm=_num(crank.get("EngineSpeedHr"), 0.0),
-            starter_current_A=_num(elec.get("StarterCurrent"), 0.0),
-            starter_speed_rpm=_num(elec.get("StarterSpeed"), 0.0),
-            solenoid_feedback=_num(elec.get("SolenoidFb"), 0.0) > 0.5,
-            battery_voltage_V=_num(elec.get("BatteryVoltage"), math.nan),
-            battery_current_A=_num(elec.get("BatteryCurrent"), 0.0),
-            coolant_temp_C=_num(self._signals("ET1").get("EngCoolantTemp"), math.nan),
-            load_demand=_num(self._signals("PLANT_MACHINE").get("HydraulicDemand"), 0.0),
-            pinion_engaged=_num(elec.get("PinionEngaged"), 0.0) > 0.5,
+            now,
+            _num(g("CrankAngle"), math.nan) if sync else math.nan,
+            _num(g("EngineSpeedHr"), 0.0),
+            _num(e("StarterCurrent"), 0.0),
+            _num(e("StarterSpeed"), 0.0),
+            _num(e("SolenoidFb"), 0.0) > 0.5,
+            _num(e("BatteryVoltage"), math.nan),
+            _num(e("BatteryCurrent"), 0.0),
+            _num(self._signals("ET1").get("EngCoolantTemp"), math.nan),
+            _num(self._signals("PLANT_MACHINE").get("HydraulicDemand"), 0.0),
+            _num(e("PinionEngaged"), 0.0) > 0.5,
         )
 
     def tick(self, now_s: float | None = None) -> list[can.Message]:
