@@ -152,6 +152,7 @@ def run_experiment(
     *,
     machine: tuple[str | Path, ...] | None = None,
     params: PlantParams | None = None,
+    seed_offset: int = 0,
 ) -> Path:
     """Run one test of Table 3 on the true machine and write its candump trace.
 
@@ -165,6 +166,9 @@ def run_experiment(
         Plant TOML overlays of the true machine (default ``config/true_machine.toml``).
     params
         The true machine's parameters directly (overrides ``machine``).
+    seed_offset
+        Added to the run's noise seed (:data:`RUNS`): another realisation of
+        the sensor noise and of the frame timing, same test otherwise.
 
     Returns
     -------
@@ -175,6 +179,8 @@ def run_experiment(
     from tools.trace_io import open_writer
 
     spec = RUNS[run]
+    if seed_offset:
+        spec = replace(spec, seed=spec.seed + seed_offset)
     p = params if params is not None else true_machine_params(machine)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
