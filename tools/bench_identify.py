@@ -24,6 +24,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         t_exp = time.perf_counter() - t0
         res = identify(traces, Path(d) / "out", workers=args.workers, truth=true_machine_params(), plots=False, progress=False)
     errors = {e.key: 100.0 * (e.value / e.true - 1.0) for st in res.stages for e in st.estimates if e.true}
+    lumped = {e.key: sorted(e.lumped_with) for st in res.stages for e in st.estimates if not e.identifiable}
     return {
         "identify_s": round(res.elapsed_s, 2),
         "target_s": 300.0,
@@ -33,5 +34,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "cpus": os.cpu_count(),
         "stage_s": {st.stage.name: round(st.elapsed_s, 2) for st in res.stages},
         "estimate_error_percent": {k: round(v, 2) for k, v in errors.items()},
+        "identifiable": [e.key for st in res.stages for e in st.estimates if e.identifiable],
+        "lumped_with": lumped,
         "validation_fit_percent": res.validation,
     }

@@ -97,12 +97,14 @@ def identify(
     cb, close = _progress_factory() if progress else (None, lambda: None)
     fitter = Fitter(base, workers=workers, progress=cb)
     fixed: dict[str, float] = {}
+    undetermined: list[str] = []
     stages = []
     try:
         for st in STAGES:
-            r = fitter.fit_stage(st, [exps[x] for x in st.runs], fixed, truth)
+            r = fitter.fit_stage(st, [exps[x] for x in st.runs], fixed, truth, undetermined)
             stages.append(r)
             fixed.update(r.values())
+            undetermined += list(r.fixed)
     finally:
         close()
     pid = fit_pid(exps["3-1"], tuple(controllers))
@@ -168,7 +170,8 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     )
     for st in res.stages:
         for e in st.estimates:
-            print(f"stage {st.stage.name}: {e.key} = {e.value:.6g} (default {e.default:.6g}, SE {e.se:.2g})")
+            lumped = "" if e.identifiable else " - effective value, lumped with " + ", ".join(f"{k} ({100 * v:+.1f} %)" for k, v in e.lumped_with.items())
+            print(f"stage {st.stage.name}: {e.key} = {e.value:.6g} (default {e.default:.6g}, SE {e.se:.2g}){lumped}")
         for k, why in st.fixed.items():
             print(f"stage {st.stage.name}: {k} fixed at its default - {why}")
     for run, v in res.validation.items():
@@ -222,6 +225,9 @@ def result_json(res: IdentificationResult) -> dict[str, Any]:
                         "relative_se": _finite(e.relative_se),
                         "resolution": _finite(e.resolution),
                         "true": e.true,
+                        "identifiable": e.identifiable,
+                        "lumped_with": {k: _finite(v) for k, v in e.lumped_with.items()},
+                        "sensitivity": {k: _finite(v) for k, v in e.sensitivity.items()},
                     }
                     for e in st.estimates
                 ],

@@ -85,6 +85,15 @@ MAX_RESOLUTION = 0.05
 # gave 14 rpm RMS raw residual against 2 rpm noise).  100 ms spans a firing
 # interval at the 300 rpm cranking speed.  The validation fit uses the raw speed.
 SMOOTH_S = 0.1
+# A parameter the data do not determine stays at its default, which is only a
+# data-sheet / judgement value: taken as known to +-NUISANCE_SPREAD (judgement:
+# inertias, friction and combustion constants of a machine vary 5-20 % from the
+# nominal unit).  After a stage's fit every such parameter - this stage's and
+# the earlier stages' - is moved by that much and the stage refitted; an
+# estimate that then moves by more than MAX_RESOLUTION is not determined on its
+# own but only together with that parameter (lumped; see Fitter.fit_stage).
+NUISANCE_SPREAD = 0.2
+NUISANCE_BUDGET = 8  # iterations of each refit, started from the solution
 DIFF_STEP = 0.01  # forward-difference step in x = p/p0: 1 %, well above the tooth-edge timing granularity of the speed sensor
 
 
@@ -335,10 +344,22 @@ class Estimate:
     se: float  # standard error (1 sigma) from the Jacobian, white-residual assumption
     resolution: float  # relative change whose compensated effect equals the remaining misfit (see MAX_RESOLUTION)
     true: float | None = None
+    # relative shift of this estimate when a not-determined parameter (key) is moved by +NUISANCE_SPREAD
+    sensitivity: dict[str, float] = field(default_factory=dict)
 
     @property
     def relative_se(self) -> float:
         return self.se / abs(self.value) if self.value else math.inf
+
+    @property
+    def lumped_with(self) -> dict[str, float]:
+        """The not-determined parameters whose prior uncertainty moves this estimate by more than MAX_RESOLUTION."""
+        return {k: v for k, v in self.sensitivity.items() if not abs(v) <= MAX_RESOLUTION}
+
+    @property
+    def identifiable(self) -> bool:
+        """Determined by the data to MAX_RESOLUTION on its own (not only as a combination with a fixed parameter)."""
+        return self.resolution <= MAX_RESOLUTION and not self.lumped_with
 
 
 @dataclass
@@ -408,8 +429,20 @@ class Fitter:
         J = np.column_stack([(r - f0) / h for r, h in zip(res, hs)])
         return J, f0
 
-    def fit_stage(self, stage: Stage, exps: Sequence[Experiment], fixed: dict[str, float], truth: PlantParams | None = None) -> StageResult:
-        """Screen, fit, check the standard errors, refit without the ill-determined; see the module docstring."""
+    def fit_stage(
+        self,
+        stage: Stage,
+        exps: Sequence[Experiment],
+        fixed: dict[str, float],
+        truth: PlantParams | None = None,
+        undetermined: Sequence[str] = (),
+    ) -> StageResult:
+        """Screen, fit, check the standard errors, refit without the ill-determined; see the module docstring.
+
+        ``undetermined``: keys earlier stages fixed at their defaults because
+        the data did not determine them; with this stage's own such keys they
+        are the nuisance parameters of :meth:`_sensitivity`.
+        """
         t0 = time.perf_counter()
         ev0 = self.evaluations
         specs = list(stage.candidates)
@@ -448,12 +481,47 @@ class Fitter:
             if not specs:
                 est, C = [], np.zeros((0, 0))
                 break
+        if est:
+            nuisance = [k for k in list(undetermined) + list(fixed_reason) if k not in {e.key for e in est}]
+            self._sensitivity(stage, exps, specs, fixed, est, nuisance)
         if truth is not None:
             for e in est:
                 e.true = get_value(truth, e.key)
         return StageResult(stage, est, C, fixed_reason, cost_initial, cost, nfev, self.evaluations - ev0, time.perf_counter() - t0, screening)
 
-    def _solve(self, stage: Stage, pool: ProcessPoolExecutor | None, specs: list[ParamSpec], fixed: dict[str, float]) -> tuple[list[Estimate], np.ndarray, float, int]:
+    def _sensitivity(self, stage: Stage, exps: Sequence[Experiment], specs: list[ParamSpec], fixed: dict[str, float], est: list[Estimate], nuisance: Sequence[str]) -> None:
+        """Refit with each nuisance parameter moved by +NUISANCE_SPREAD; store every estimate's relative shift.
+
+        The Jacobian correlations are local (1 % steps on a cost that is rough
+        on that scale) and missed the trade-off that matters here: on case 3-1
+        a heavier crank and a longer diffusion burn give the same run-up
+        (measured: J_E +20 %, i.e. J1 +1.2 %, and delta-theta_d +15 % cost the
+        same), so a combustion estimate made with J_E at its default carries
+        J_E's error.  The refit measures that directly.
+        """
+        sol = {**fixed, **_values(specs, np.ones(len(est)), np.array([e.value for e in est]))}
+        base_vals = with_values(self.base, sol)
+        for key in nuisance:
+            v0 = get_value(base_vals, key)
+            lo, hi = param_range(key)
+            v = v0 * (1.0 + NUISANCE_SPREAD)
+            if hi is not None and v > hi:
+                v = v0 * (1.0 - NUISANCE_SPREAD)
+            moved = dict(sol)
+            moved[key] = v
+            pool = self._pool(exps, stage, specs, moved)
+            try:
+                est2, _, _, _ = self._solve(stage, pool, specs, moved, budget=NUISANCE_BUDGET, errors=False)
+            finally:
+                if pool is not None:
+                    pool.shutdown()
+            for e, e2 in zip(est, est2):
+                e.sensitivity[key] = e2.value / e.value - 1.0 if e.value else math.inf
+            log.info("stage %s: %s %+.0f %% -> %s", stage.name, key, 100 * (v / v0 - 1), ", ".join(f"{e.label} {100 * e.sensitivity[key]:+.1f} %" for e in est))
+
+    def _solve(
+        self, stage: Stage, pool: ProcessPoolExecutor | None, specs: list[ParamSpec], fixed: dict[str, float], budget: int = 30, errors: bool = True
+    ) -> tuple[list[Estimate], np.ndarray, float, int]:
         base_vals = with_values(self.base, fixed)
         x0 = np.array([get_value(base_vals, s.key) for s in specs])
         lo = np.array([s.lo for s in specs])
@@ -465,7 +533,7 @@ class Fitter:
             if phi is not None:
                 hi[i] = min(hi[i], phi / x0[i] * (1 - 1e-9) - DIFF_STEP)
         cache: dict[bytes, np.ndarray] = {}
-        budget = 30  # iterations (each: one residual and one Jacobian)
+        # budget: iterations (each: one residual and one Jacobian)
 
         def fun(x: np.ndarray) -> np.ndarray:
             key = x.tobytes()
@@ -489,6 +557,9 @@ class Fitter:
             return J
 
         res = least_squares(fun, np.ones(len(specs)), jac=jac, bounds=(lo, hi), x_scale="jac", method="trf", max_nfev=budget, xtol=1e-6, ftol=1e-8)
+        if not errors:
+            est = [Estimate(s.key, s.label, float(x0[i]), float(x0[i] * res.x[i]), math.nan, math.nan) for i, s in enumerate(specs)]
+            return est, np.zeros((len(specs), len(specs))), 0.5 * float(res.fun @ res.fun), int(res.nfev)
         # standard errors from the Jacobian at the solution
         J, f = self._jacobian_at(pool, x0, res.x, cache.get(res.x.tobytes()))
         m, p = J.shape

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from plant_sim.params import PlantParams
-from tools.identify_fit import get_value, with_values
+from tools.identify_fit import MAX_RESOLUTION, NUISANCE_SPREAD, get_value, with_values
 
 log = logging.getLogger(__name__)
 
@@ -21,7 +21,7 @@ def _fmt(v: float) -> str:
     return f"{v:.6g}" if abs(v) >= 1e-3 or v == 0 else f"{v:.6e}"
 
 
-def plant_overlay(values: dict[str, float], stage_of: dict[str, str]) -> str:
+def plant_overlay(values: dict[str, float], stage_of: dict[str, str], lumped: dict[str, list[str]] | None = None) -> str:
     """TOML overlay for config/plant.toml with the identified keys only."""
     lines = [
         "# Identified by `ess identify` (nonlinear least squares on CAN traces, Table 3 procedure).",
@@ -31,7 +31,10 @@ def plant_overlay(values: dict[str, float], stage_of: dict[str, str]) -> str:
     by_sec: dict[str, list[str]] = {}
     for k in sorted(values):
         sec, name = k.split(".")
-        by_sec.setdefault(sec, []).append(f"{name} = {_fmt(values[k])}  # identification: stage {stage_of.get(k, '?')}")
+        note = ""
+        if lumped and k in lumped:
+            note = "; effective value, lumped with " + ", ".join(lumped[k]) + " (report.md)"
+        by_sec.setdefault(sec, []).append(f"{name} = {_fmt(values[k])}  # identification: stage {stage_of.get(k, '?')}{note}")
     for sec, rows in by_sec.items():
         lines.append("")
         lines.append(f"[{sec}]")
@@ -71,6 +74,13 @@ def controllers_overlay(p: PlantParams, pid: Any) -> str:
     return "\n".join(rows) + "\n"
 
 
+def _shift(v: float | None) -> str:
+    if v is None:
+        return ""
+    s = f"{100 * v:+.1f} %"
+    return f"**{s}**" if not abs(v) <= MAX_RESOLUTION else s
+
+
 def _report_md(res: Any) -> str:
     L = ["# Identification report (`ess identify`)", ""]
     L.append(f"{res.elapsed_s:.1f} s, {res.evaluations} simulations, {res.workers} worker process(es).")
@@ -81,12 +91,26 @@ def _report_md(res: Any) -> str:
         L.append(f"Runs {', '.join(st.stage.runs)}; cost {st.cost_initial:.4g} -> {st.cost:.4g}; {st.evaluations} simulations in {st.elapsed_s:.1f} s.")
         L.append("")
         if st.estimates:
-            L.append("| parameter | key | default | estimate | SE (white) | resolution | true |")
-            L.append("|---|---|---|---|---|---|---|")
+            L.append("| parameter | key | default | estimate | SE (white) | resolution | identifiable | true |")
+            L.append("|---|---|---|---|---|---|---|---|")
             for e in st.estimates:
                 tr = "" if e.true is None else f"{e.true:.5g} ({100 * (e.value / e.true - 1):+.1f} %)"
-                L.append(f"| {e.label} | `{e.key}` | {e.default:.5g} | {e.value:.5g} | {e.se:.2g} ({100 * e.relative_se:.2f} %) | {100 * e.resolution:.1f} % | {tr} |")
+                ident = "yes" if e.identifiable else "no: lumped"
+                L.append(f"| {e.label} | `{e.key}` | {e.default:.5g} | {e.value:.5g} | {e.se:.2g} ({100 * e.relative_se:.2f} %) | {100 * e.resolution:.1f} % | {ident} | {tr} |")
             L.append("")
+            if any(e.sensitivity for e in st.estimates):
+                L.append(
+                    f"Shift of each estimate when a parameter the data do not determine is moved by {100 * NUISANCE_SPREAD:+.0f} % and the stage refitted "
+                    f"(> {100 * MAX_RESOLUTION:.0f} %: the estimate is an effective value, lumped with that parameter; it is kept in the overlay because the model needs it, "
+                    "but it is not the physical value):"
+                )
+                L.append("")
+                keys = list(dict.fromkeys(k for e in st.estimates for k in e.sensitivity))
+                L.append("| | " + " | ".join(f"`{k}`" for k in keys) + " |")
+                L.append("|---" * (len(keys) + 1) + "|")
+                for e in st.estimates:
+                    L.append(f"| {e.label} | " + " | ".join(_shift(e.sensitivity.get(k)) for k in keys) + " |")
+                L.append("")
             if len(st.estimates) > 1:
                 L.append("Correlation of the estimates:")
                 L.append("")
@@ -156,12 +180,16 @@ def write_outputs(res: Any, exps: dict[str, Any], sims: dict[str, Any], out_dir:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stage_of = {}
+    lumped: dict[str, list[str]] = {}
     for st in res.stages:
         for k in st.values():
             stage_of[k] = st.stage.name
+        for e in st.estimates:
+            if not e.identifiable:
+                lumped[e.key] = sorted(e.lumped_with) or ["(resolution)"]
     files = []
     f = out / "identified_plant.toml"
-    f.write_text(plant_overlay(res.values, stage_of))
+    f.write_text(plant_overlay(res.values, stage_of, lumped))
     files.append(f)
     f = out / "identified_controllers.toml"
     f.write_text(controllers_overlay(with_values(base, res.values), res.pid))
