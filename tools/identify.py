@@ -100,8 +100,8 @@ def identify(
     undetermined: list[str] = []
     stages = []
     try:
-        for st in STAGES:
-            r = fitter.fit_stage(st, [exps[x] for x in st.runs], fixed, truth, undetermined)
+        for i, st in enumerate(STAGES):
+            r = fitter.fit_stage(st, [exps[x] for x in st.runs], fixed, truth, undetermined, keep_lumped=i == len(STAGES) - 1)
             stages.append(r)
             fixed.update(r.values())
             undetermined += list(r.fixed)

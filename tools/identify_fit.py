@@ -28,7 +28,12 @@ candidates' sensitivities at the starting point are correlated, and of any
 pair with ``|r| > MAX_CORRELATION`` the weaker one is fixed at its default
 (:func:`screen`); after the fit a parameter whose standard error (from the
 Jacobian, ``cov = s^2 (J^T J)^-1``) exceeds ``MAX_RELATIVE_SE`` of its value
-is fixed as well and the stage refitted.  Both decisions are reported.
+is fixed as well and the stage refitted.  Finally every parameter so fixed
+(this stage's and the earlier stages') is moved by +-NUISANCE_SPREAD and the
+stage refitted: an estimate that moves by more than MAX_RESOLUTION is only
+determined together with that parameter and is reported as lumped
+(:attr:`Estimate.identifiable` is False; its effective value is still used).
+All these decisions are reported.
 
 The finite-difference Jacobian's columns are simulated in parallel
 (:class:`concurrent.futures.ProcessPoolExecutor`, one worker per core).
@@ -89,7 +94,7 @@ SMOOTH_S = 0.1
 # data-sheet / judgement value: taken as known to +-NUISANCE_SPREAD (judgement:
 # inertias, friction and combustion constants of a machine vary 5-20 % from the
 # nominal unit).  After a stage's fit every such parameter - this stage's and
-# the earlier stages' - is moved by that much and the stage refitted; an
+# the earlier stages' - is moved by that much either way and the stage refitted; an
 # estimate that then moves by more than MAX_RESOLUTION is not determined on its
 # own but only together with that parameter (lumped; see Fitter.fit_stage).
 NUISANCE_SPREAD = 0.2
@@ -344,7 +349,7 @@ class Estimate:
     se: float  # standard error (1 sigma) from the Jacobian, white-residual assumption
     resolution: float  # relative change whose compensated effect equals the remaining misfit (see MAX_RESOLUTION)
     true: float | None = None
-    # relative shift of this estimate when a not-determined parameter (key) is moved by +NUISANCE_SPREAD
+    # largest relative shift of this estimate when a not-determined parameter (key) is moved by +-NUISANCE_SPREAD
     sensitivity: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -436,12 +441,15 @@ class Fitter:
         fixed: dict[str, float],
         truth: PlantParams | None = None,
         undetermined: Sequence[str] = (),
+        keep_lumped: bool = True,
     ) -> StageResult:
         """Screen, fit, check the standard errors, refit without the ill-determined; see the module docstring.
 
         ``undetermined``: keys earlier stages fixed at their defaults because
         the data did not determine them; with this stage's own such keys they
-        are the nuisance parameters of :meth:`_sensitivity`.
+        are the nuisance parameters of :meth:`_sensitivity`.  ``keep_lumped``
+        False: a lumped estimate is fixed at its default and the stage refitted
+        (for every stage but the last, whose effective values bias nothing).
         """
         t0 = time.perf_counter()
         ev0 = self.evaluations
@@ -484,13 +492,36 @@ class Fitter:
         if est:
             nuisance = [k for k in list(undetermined) + list(fixed_reason) if k not in {e.key for e in est}]
             self._sensitivity(stage, exps, specs, fixed, est, nuisance)
+            lumped = [e for e in est if not e.identifiable]
+            if lumped and not keep_lumped:
+                # not carried into the next stage: a lumped value there biases what that stage
+                # estimates (measured: J_E +28 % from case 1 on one noise seed took the 3-2 / 3-3
+                # fits from 98 % to 89 %); fixed at the default and this stage refitted without it
+                for e in lumped:
+                    fixed_reason[e.key] = (
+                        f"lumped: moves {', '.join(f'{100 * v:+.1f} % with {k}' for k, v in e.lumped_with.items())} "
+                        f"(+-{100 * NUISANCE_SPREAD:.0f} %; estimate was {e.value:.4g}): the data determine it only together with them; fixed at its default"
+                    )
+                    log.info("stage %s: %s", stage.name, fixed_reason[e.key])
+                sens = {e.key: e.sensitivity for e in est}
+                specs = [s for s in specs if s.key not in {e.key for e in lumped}]
+                est, C = [], np.zeros((0, 0))
+                if specs:
+                    pool = self._pool(exps, stage, specs, fixed)
+                    try:
+                        est, C, cost, nfev = self._solve(stage, pool, specs, fixed)
+                    finally:
+                        if pool is not None:
+                            pool.shutdown()
+                    for e in est:  # from the first pass (the refit is not repeated for the smaller set)
+                        e.sensitivity = sens[e.key]
         if truth is not None:
             for e in est:
                 e.true = get_value(truth, e.key)
         return StageResult(stage, est, C, fixed_reason, cost_initial, cost, nfev, self.evaluations - ev0, time.perf_counter() - t0, screening)
 
     def _sensitivity(self, stage: Stage, exps: Sequence[Experiment], specs: list[ParamSpec], fixed: dict[str, float], est: list[Estimate], nuisance: Sequence[str]) -> None:
-        """Refit with each nuisance parameter moved by +NUISANCE_SPREAD; store every estimate's relative shift.
+        """Refit with each nuisance parameter moved by +-NUISANCE_SPREAD; store every estimate's largest relative shift.
 
         The Jacobian correlations are local (1 % steps on a cost that is rough
         on that scale) and missed the trade-off that matters here: on case 3-1
@@ -504,20 +535,23 @@ class Fitter:
         for key in nuisance:
             v0 = get_value(base_vals, key)
             lo, hi = param_range(key)
-            v = v0 * (1.0 + NUISANCE_SPREAD)
-            if hi is not None and v > hi:
-                v = v0 * (1.0 - NUISANCE_SPREAD)
-            moved = dict(sol)
-            moved[key] = v
-            pool = self._pool(exps, stage, specs, moved)
-            try:
-                est2, _, _, _ = self._solve(stage, pool, specs, moved, budget=NUISANCE_BUDGET, errors=False)
-            finally:
-                if pool is not None:
-                    pool.shutdown()
-            for e, e2 in zip(est, est2):
-                e.sensitivity[key] = e2.value / e.value - 1.0 if e.value else math.inf
-            log.info("stage %s: %s %+.0f %% -> %s", stage.name, key, 100 * (v / v0 - 1), ", ".join(f"{e.label} {100 * e.sensitivity[key]:+.1f} %" for e in est))
+            for sign in (1.0, -1.0):
+                v = v0 * (1.0 + sign * NUISANCE_SPREAD)
+                if (hi is not None and v > hi) or (lo is not None and v < lo):
+                    continue
+                moved = dict(sol)
+                moved[key] = v
+                pool = self._pool(exps, stage, specs, moved)
+                try:
+                    est2, _, _, _ = self._solve(stage, pool, specs, moved, budget=NUISANCE_BUDGET, errors=False)
+                finally:
+                    if pool is not None:
+                        pool.shutdown()
+                for e, e2 in zip(est, est2):
+                    d = e2.value / e.value - 1.0 if e.value else math.inf
+                    if key not in e.sensitivity or abs(d) > abs(e.sensitivity[key]):
+                        e.sensitivity[key] = d
+                log.info("stage %s: %s %+.0f %% -> %s", stage.name, key, 100 * (v / v0 - 1), ", ".join(f"{e.label} {100 * (e2.value / e.value - 1):+.1f} %" for e, e2 in zip(est, est2)))
 
     def _solve(
         self, stage: Stage, pool: ProcessPoolExecutor | None, specs: list[ParamSpec], fixed: dict[str, float], budget: int = 30, errors: bool = True
