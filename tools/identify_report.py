@@ -42,25 +42,36 @@ def plant_overlay(values: dict[str, float], stage_of: dict[str, str], lumped: di
     return "\n".join(lines) + "\n"
 
 
-def controllers_overlay(p: PlantParams, pid: Any) -> str:
-    """TOML overlay for config/controllers.toml: the supervisor's machine model from the identified plant, and the PID."""
+def controllers_overlay(p: PlantParams, pid: Any, identified: Any = None) -> str:
+    """TOML overlay for config/controllers.toml: the supervisor's machine model from the identified plant, and the PID.
+
+    ``identified``: the plant keys the identification fitted (default: all
+    of them), so each line says whether it carries an identified value or
+    the plant default.
+    """
     e, f, b = p.engine, p.friction, p.belt
+
+    def src(*keys: str) -> str:
+        if identified is None or any(k in identified for k in keys):
+            return "identification"
+        return "not determined by the tests: plant default"
+
     j1 = p.crank_inertia_kgm2
     j2 = p.alternator.rotor_inertia_kgm2 + b.alternator_pulley_inertia_kgm2
     rows = [
         "# Identified by `ess identify`: overlay for config/controllers.toml (the supervisor's own machine model).",
         "",
         "[inertia]",
-        f"J1_kgm2 = {_fmt(j1)}  # identification: JE {e.engine_inertia_kgm2:.4g} + J12 + JF + pumps",
-        f"J2_kgm2 = {_fmt(j2)}  # identification: JA + J21",
+        f"J1_kgm2 = {_fmt(j1)}  # {src('engine.engine_inertia_kgm2')}: JE {e.engine_inertia_kgm2:.4g} + J12 + JF + pumps",
+        f"J2_kgm2 = {_fmt(j2)}  # {src('alternator.rotor_inertia_kgm2')}: JA + J21",
         "",
         "[friction]",
-        f"kfr0_m3 = {_fmt(f.kfr0_Nm_per_Pa)}  # identification",
-        f"kfr1_a_Nm = {_fmt(f.afr1_Nm)}  # identification",
+        f"kfr0_m3 = {_fmt(f.kfr0_Nm_per_Pa)}  # {src('friction.kfr0_Nm_per_Pa')}",
+        f"kfr1_a_Nm = {_fmt(f.afr1_Nm)}  # {src('friction.afr1_Nm')}",
         f"kfr1_b_Nm_per_degC = {_fmt(f.bfr1_Nm_per_degC)}  # not determined (one test temperature): plant default",
-        f"kfr2_a_Nms_per_rad = {_fmt(f.afr2_Nm_s_per_rad)}  # identification",
+        f"kfr2_a_Nms_per_rad = {_fmt(f.afr2_Nm_s_per_rad)}  # {src('friction.afr2_Nm_s_per_rad')}",
         f"kfr2_b_Nms_per_rad_degC = {_fmt(f.bfr2_Nm_s_per_rad_degC)}  # not determined (one test temperature): plant default",
-        f"kfr3_a_Nms2_per_rad2 = {_fmt(f.afr3_Nm_s2_per_rad2)}  # identification",
+        f"kfr3_a_Nms2_per_rad2 = {_fmt(f.afr3_Nm_s2_per_rad2)}  # {src('friction.afr3_Nm_s2_per_rad2')}",
         f"kfr3_b_Nms2_per_rad2_degC = {_fmt(f.bfr3_Nm_s2_per_rad2_degC)}  # plant default",
     ]
     if pid is not None:
@@ -100,7 +111,7 @@ def _report_md(res: Any) -> str:
             L.append("")
             if any(e.sensitivity for e in st.estimates):
                 L.append(
-                    f"Shift of each estimate when a parameter the data do not determine is moved by {100 * NUISANCE_SPREAD:+.0f} % and the stage refitted "
+                    f"Shift of each estimate when a parameter the data do not determine is moved by +-{100 * NUISANCE_SPREAD:.0f} % and the stage refitted (the larger shift) "
                     f"(> {100 * MAX_RESOLUTION:.0f} %: the estimate is an effective value, lumped with that parameter; it is kept in the overlay because the model needs it, "
                     "but it is not the physical value):"
                 )
@@ -192,7 +203,7 @@ def write_outputs(res: Any, exps: dict[str, Any], sims: dict[str, Any], out_dir:
     f.write_text(plant_overlay(res.values, stage_of, lumped))
     files.append(f)
     f = out / "identified_controllers.toml"
-    f.write_text(controllers_overlay(with_values(base, res.values), res.pid))
+    f.write_text(controllers_overlay(with_values(base, res.values), res.pid, set(res.values)))
     files.append(f)
     f = out / "report.md"
     f.write_text(_report_md(res))
