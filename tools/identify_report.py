@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from plant_sim.params import PlantParams
-from tools.identify_fit import get_value, with_values
+from tools.identify_fit import MAX_RESOLUTION, NUISANCE_SPREAD, get_value, with_values
 
 log = logging.getLogger(__name__)
 
@@ -21,7 +21,7 @@ def _fmt(v: float) -> str:
     return f"{v:.6g}" if abs(v) >= 1e-3 or v == 0 else f"{v:.6e}"
 
 
-def plant_overlay(values: dict[str, float], stage_of: dict[str, str]) -> str:
+def plant_overlay(values: dict[str, float], stage_of: dict[str, str], lumped: dict[str, list[str]] | None = None) -> str:
     """TOML overlay for config/plant.toml with the identified keys only."""
     lines = [
         "# Identified by `ess identify` (nonlinear least squares on CAN traces, Table 3 procedure).",
@@ -31,7 +31,10 @@ def plant_overlay(values: dict[str, float], stage_of: dict[str, str]) -> str:
     by_sec: dict[str, list[str]] = {}
     for k in sorted(values):
         sec, name = k.split(".")
-        by_sec.setdefault(sec, []).append(f"{name} = {_fmt(values[k])}  # identification: stage {stage_of.get(k, '?')}")
+        note = ""
+        if lumped and k in lumped:
+            note = "; effective value, lumped with " + ", ".join(lumped[k]) + " (report.md)"
+        by_sec.setdefault(sec, []).append(f"{name} = {_fmt(values[k])}  # identification: stage {stage_of.get(k, '?')}{note}")
     for sec, rows in by_sec.items():
         lines.append("")
         lines.append(f"[{sec}]")
@@ -39,25 +42,36 @@ def plant_overlay(values: dict[str, float], stage_of: dict[str, str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def controllers_overlay(p: PlantParams, pid: Any) -> str:
-    """TOML overlay for config/controllers.toml: the supervisor's machine model from the identified plant, and the PID."""
+def controllers_overlay(p: PlantParams, pid: Any, identified: Any = None) -> str:
+    """TOML overlay for config/controllers.toml: the supervisor's machine model from the identified plant, and the PID.
+
+    ``identified``: the plant keys the identification fitted (default: all
+    of them), so each line says whether it carries an identified value or
+    the plant default.
+    """
     e, f, b = p.engine, p.friction, p.belt
+
+    def src(*keys: str) -> str:
+        if identified is None or any(k in identified for k in keys):
+            return "identification"
+        return "not determined by the tests: plant default"
+
     j1 = p.crank_inertia_kgm2
     j2 = p.alternator.rotor_inertia_kgm2 + b.alternator_pulley_inertia_kgm2
     rows = [
         "# Identified by `ess identify`: overlay for config/controllers.toml (the supervisor's own machine model).",
         "",
         "[inertia]",
-        f"J1_kgm2 = {_fmt(j1)}  # identification: JE {e.engine_inertia_kgm2:.4g} + J12 + JF + pumps",
-        f"J2_kgm2 = {_fmt(j2)}  # identification: JA + J21",
+        f"J1_kgm2 = {_fmt(j1)}  # {src('engine.engine_inertia_kgm2')}: JE {e.engine_inertia_kgm2:.4g} + J12 + JF + pumps",
+        f"J2_kgm2 = {_fmt(j2)}  # {src('alternator.rotor_inertia_kgm2')}: JA + J21",
         "",
         "[friction]",
-        f"kfr0_m3 = {_fmt(f.kfr0_Nm_per_Pa)}  # identification",
-        f"kfr1_a_Nm = {_fmt(f.afr1_Nm)}  # identification",
+        f"kfr0_m3 = {_fmt(f.kfr0_Nm_per_Pa)}  # {src('friction.kfr0_Nm_per_Pa')}",
+        f"kfr1_a_Nm = {_fmt(f.afr1_Nm)}  # {src('friction.afr1_Nm')}",
         f"kfr1_b_Nm_per_degC = {_fmt(f.bfr1_Nm_per_degC)}  # not determined (one test temperature): plant default",
-        f"kfr2_a_Nms_per_rad = {_fmt(f.afr2_Nm_s_per_rad)}  # identification",
+        f"kfr2_a_Nms_per_rad = {_fmt(f.afr2_Nm_s_per_rad)}  # {src('friction.afr2_Nm_s_per_rad')}",
         f"kfr2_b_Nms_per_rad_degC = {_fmt(f.bfr2_Nm_s_per_rad_degC)}  # not determined (one test temperature): plant default",
-        f"kfr3_a_Nms2_per_rad2 = {_fmt(f.afr3_Nm_s2_per_rad2)}  # identification",
+        f"kfr3_a_Nms2_per_rad2 = {_fmt(f.afr3_Nm_s2_per_rad2)}  # {src('friction.afr3_Nm_s2_per_rad2')}",
         f"kfr3_b_Nms2_per_rad2_degC = {_fmt(f.bfr3_Nm_s2_per_rad2_degC)}  # plant default",
     ]
     if pid is not None:
@@ -71,6 +85,13 @@ def controllers_overlay(p: PlantParams, pid: Any) -> str:
     return "\n".join(rows) + "\n"
 
 
+def _shift(v: float | None) -> str:
+    if v is None:
+        return ""
+    s = f"{100 * v:+.1f} %"
+    return f"**{s}**" if not abs(v) <= MAX_RESOLUTION else s
+
+
 def _report_md(res: Any) -> str:
     L = ["# Identification report (`ess identify`)", ""]
     L.append(f"{res.elapsed_s:.1f} s, {res.evaluations} simulations, {res.workers} worker process(es).")
@@ -81,12 +102,26 @@ def _report_md(res: Any) -> str:
         L.append(f"Runs {', '.join(st.stage.runs)}; cost {st.cost_initial:.4g} -> {st.cost:.4g}; {st.evaluations} simulations in {st.elapsed_s:.1f} s.")
         L.append("")
         if st.estimates:
-            L.append("| parameter | key | default | estimate | SE (white) | resolution | true |")
-            L.append("|---|---|---|---|---|---|---|")
+            L.append("| parameter | key | default | estimate | SE (white) | resolution | identifiable | true |")
+            L.append("|---|---|---|---|---|---|---|---|")
             for e in st.estimates:
                 tr = "" if e.true is None else f"{e.true:.5g} ({100 * (e.value / e.true - 1):+.1f} %)"
-                L.append(f"| {e.label} | `{e.key}` | {e.default:.5g} | {e.value:.5g} | {e.se:.2g} ({100 * e.relative_se:.2f} %) | {100 * e.resolution:.1f} % | {tr} |")
+                ident = "yes" if e.identifiable else "no: lumped"
+                L.append(f"| {e.label} | `{e.key}` | {e.default:.5g} | {e.value:.5g} | {e.se:.2g} ({100 * e.relative_se:.2f} %) | {100 * e.resolution:.1f} % | {ident} | {tr} |")
             L.append("")
+            if any(e.sensitivity for e in st.estimates):
+                L.append(
+                    f"Shift of each estimate when a parameter the data do not determine is moved by +-{100 * NUISANCE_SPREAD:.0f} % and the stage refitted (the larger shift) "
+                    f"(> {100 * MAX_RESOLUTION:.0f} %: the estimate is an effective value, lumped with that parameter; it is kept in the overlay because the model needs it, "
+                    "but it is not the physical value):"
+                )
+                L.append("")
+                keys = list(dict.fromkeys(k for e in st.estimates for k in e.sensitivity))
+                L.append("| | " + " | ".join(f"`{k}`" for k in keys) + " |")
+                L.append("|---" * (len(keys) + 1) + "|")
+                for e in st.estimates:
+                    L.append(f"| {e.label} | " + " | ".join(_shift(e.sensitivity.get(k)) for k in keys) + " |")
+                L.append("")
             if len(st.estimates) > 1:
                 L.append("Correlation of the estimates:")
                 L.append("")
@@ -156,15 +191,19 @@ def write_outputs(res: Any, exps: dict[str, Any], sims: dict[str, Any], out_dir:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stage_of = {}
+    lumped: dict[str, list[str]] = {}
     for st in res.stages:
         for k in st.values():
             stage_of[k] = st.stage.name
+        for e in st.estimates:
+            if not e.identifiable:
+                lumped[e.key] = sorted(e.lumped_with) or ["(resolution)"]
     files = []
     f = out / "identified_plant.toml"
-    f.write_text(plant_overlay(res.values, stage_of))
+    f.write_text(plant_overlay(res.values, stage_of, lumped))
     files.append(f)
     f = out / "identified_controllers.toml"
-    f.write_text(controllers_overlay(with_values(base, res.values), res.pid))
+    f.write_text(controllers_overlay(with_values(base, res.values), res.pid, set(res.values)))
     files.append(f)
     f = out / "report.md"
     f.write_text(_report_md(res))
