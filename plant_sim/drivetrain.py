@@ -6,6 +6,8 @@ locked or over-running) are explicit integers handled by the integrator core.
 
 from __future__ import annotations
 
+import math
+
 from numba import njit
 
 from plant_sim import _jitcache
@@ -108,5 +110,5 @@ def ess_torque_target(
         tau = min(tau, p_max / w)
     a = r_w / (kt * kt)
     c = eta * i_lim * max(v_bus, 0.0)
-    tau_i = (-w + (w * w + 4.0 * a * c) ** 0.5) / (2.0 * a)
+    tau_i = (-w + math.sqrt(w * w + 4.0 * a * c)) / (2.0 * a)
     return min(tau, tau_i)
