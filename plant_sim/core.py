@@ -15,6 +15,11 @@ modes); discrete modes change only between RK4 sub-steps in
 
 Sub-step size: each control period is split into equal RK4 steps no larger than
 ``integrator.max_step_deg`` of crank angle and ``integrator.max_step_s``.
+
+The Plant calls :func:`advance_packed` once per control period on one work array
+(state, inputs, modes, outputs, sensor slots, noise block, stage vectors; see
+:func:`work_layout`) and one packed parameter array (:class:`CoreArrays`), so the
+call has four arguments and allocates nothing.
 """
 
 from __future__ import annotations
@@ -170,7 +175,8 @@ _PNAMES = (
     "QBAT RBAT RSOC RTC SOCMIN "
     "THC THFRAC THUA THRAD THOPEN THBAND "
     "TOOTHN TOOTHMISS TOOTH0 "
-    "PAMB HDEG HMAX MESHDELAY ISOL LOCKTOL RCHG METHOD"
+    "PAMB HDEG HMAX MESHDELAY ISOL LOCKTOL RCHG METHOD "
+    "WOSK NOCV NEFF SPDTO"
 ).split()
 N_P = len(_PNAMES)
 # index constants in _PNAMES order (checked below)
@@ -186,7 +192,10 @@ P_J1, P_JS, P_JESS, P_J2, P_RG, P_R1, P_R2, P_KB, P_CB, P_NCYL = range(10)
 (P_THC, P_THFRAC, P_THUA, P_THRAD, P_THOPEN, P_THBAND) = range(80, 86)
 (P_TOOTHN, P_TOOTHMISS, P_TOOTH0) = range(86, 89)
 (P_PAMB, P_HDEG, P_HMAX, P_MESHDELAY, P_ISOL, P_LOCKTOL, P_RCHG, P_METHOD) = range(89, 97)
-assert N_P == 97
+P_WOSK = 97  # derived: the constant 129.8 D^-0.2 of eq. (33), not recomputed per evaluation
+P_NOCV, P_NEFF = 98, 99  # lengths of the OCV and alternator-efficiency maps in the packed array
+P_SPDTO = 100  # sensors.speed_timeout_s
+assert N_P == 101
 for _i, _n in enumerate(_PNAMES):
     assert globals()["P_" + _n] == _i, _n
 
@@ -296,20 +305,60 @@ class CoreArrays:
             "LOCKTOL": g.lock_speed_tolerance_rad_s,
             "RCHG": bat.charge_acceptance_factor,
             "METHOD": {"rk4": 4, "rk3": 3, "rk2": 2}[params.integrator.method],
+            "WOSK": 129.8 * e.bore_m ** (-0.2),  # eq. (33), as in combustion.woschni_coefficient
+            "NOCV": len(bat.ocv_soc),
+            "NEFF": len(a.efficiency_speed_rpm),
+            "SPDTO": sen.speed_timeout_s,
         }
-        p = np.zeros(N_P)
-        for i, name in enumerate(_PNAMES):
-            p[i] = float(v[name])
-        self.p = p
         # phase offset of each cylinder (by cylinder number) behind cylinder 1
         offs = np.zeros(e.cylinders)
         for k, cyl in enumerate(e.firing_order):
             offs[cyl - 1] = k * e.firing_interval_deg * DEG
-        self.offsets = offs
-        self.ocv_soc = np.asarray(bat.ocv_soc, dtype=np.float64)
-        self.ocv_V = np.asarray(bat.ocv_V, dtype=np.float64)
-        self.eff_n = np.asarray(a.efficiency_speed_rpm, dtype=np.float64)
-        self.eff = np.asarray(a.efficiency, dtype=np.float64)
+        # one packed array [p | offsets | OCV map | efficiency map] (see unpack_params): the
+        # per-period compiled call then takes 4 arguments instead of 14 (numba's dispatch
+        # costs ~50 ns per array argument); the attributes below are views into it
+        packed = np.concatenate(
+            [np.zeros(N_P), offs, np.asarray(bat.ocv_soc, dtype=np.float64), np.asarray(bat.ocv_V, dtype=np.float64),
+             np.asarray(a.efficiency_speed_rpm, dtype=np.float64), np.asarray(a.efficiency, dtype=np.float64)]
+        )
+        for i, name in enumerate(_PNAMES):
+            packed[i] = float(v[name])
+        self.packed = packed
+        self.p, self.offsets, self.ocv_soc, self.ocv_V, self.eff_n, self.eff = unpack_params(packed, e.cylinders)
+
+
+# ----------------------------------------------------------------------------- packed work array
+# Plant keeps its state in one float64 work array: x | u | aux | out | sensor values | noise index
+# | noise block | integrator scratch (see work_layout); x, u, aux and out are views into it.
+N_SENS = 11  # sensor_vector_into: the 9 sensor values, t [s], pinion engaged (1.0 / 0.0)
+NOISE_ROWS = 512  # noise drawn in blocks of 512 periods
+N_NOISE = 7
+
+
+@njit(cache=True, error_model="numpy")
+def unpack_params(packed: np.ndarray, ncyl: int) -> tuple:
+    """Views (p, offsets, ocv_soc, ocv_V, eff_n, eff) of the packed parameter array of CoreArrays."""
+    n_ocv = int(packed[P_NOCV])
+    n_eff = int(packed[P_NEFF])
+    i0 = N_P + ncyl
+    i1 = i0 + n_ocv
+    i2 = i1 + n_ocv
+    i3 = i2 + n_eff
+    return packed[:N_P], packed[N_P:i0], packed[i0:i1], packed[i1:i2], packed[i2:i3], packed[i3 : i3 + n_eff]
+
+
+@njit(cache=True, error_model="numpy")
+def work_layout(ncyl: int) -> tuple:
+    """Offsets (u, aux, out, sensors, noise index, noise block, scratch, total size) in the work array; x at 0."""
+    nx = N_FIXED + ncyl
+    o_u = nx
+    o_aux = o_u + N_U
+    o_out = o_aux + N_AUX
+    o_sens = o_out + N_OUT
+    o_ni = o_sens + N_SENS
+    o_noise = o_ni + 1
+    o_scr = o_noise + NOISE_ROWS * N_NOISE
+    return o_u, o_aux, o_out, o_sens, o_ni, o_noise, o_scr, o_scr + 6 * nx
 
 
 @njit(cache=True, error_model="numpy")
@@ -369,7 +418,7 @@ def rhs(
     q_in_total = 0.0
     mrec = p[P_MREC]
     vd = vcl * (ccom - 1.0)
-    woschni_k = 129.8 * p[P_BORE] ** (-0.2)
+    woschni_k = p[P_WOSK]  # 129.8 D^-0.2 of eq. (33), precomputed (a pow per evaluation otherwise)
     pi_bore = math.pi * p[P_BORE]
     hl = p[P_HL] > 0.5
     s0 = math.sin(theta)
@@ -916,13 +965,33 @@ def advance(
     dt: float,
 ) -> None:
     """Advance the crank-angle model by ``dt`` with equal explicit Runge-Kutta sub-steps (in place)."""
+    _advance(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, dt, np.empty(6 * x.shape[0]))
+
+
+@njit(cache=True, error_model="numpy")
+def _advance(
+    x: np.ndarray,
+    u: np.ndarray,
+    p: np.ndarray,
+    offs: np.ndarray,
+    ocv_x: np.ndarray,
+    ocv_y: np.ndarray,
+    eff_x: np.ndarray,
+    eff_y: np.ndarray,
+    aux: np.ndarray,
+    cyl: np.ndarray,
+    out: np.ndarray,
+    dt: float,
+    scratch: np.ndarray,
+) -> None:
+    """:func:`advance` with the six stage vectors in ``scratch`` (length 6 n; no allocation per period)."""
     n = x.shape[0]
-    k1 = np.empty(n)
-    k2 = np.empty(n)
-    k3 = np.empty(n)
-    k4 = np.empty(n)
-    xt = np.empty(n)
-    x_old = np.empty(n)
+    k1 = scratch[:n]
+    k2 = scratch[n : 2 * n]
+    k3 = scratch[2 * n : 3 * n]
+    k4 = scratch[3 * n : 4 * n]
+    xt = scratch[4 * n : 5 * n]
+    x_old = scratch[5 * n : 6 * n]
     # sub-step count: angle limit at the fastest plausible speed of this period, and the time limit
     rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
     w_est = abs(x[X_OMEGA]) + abs(k1[X_OMEGA]) * dt
@@ -982,7 +1051,16 @@ def sensor_vector(x: np.ndarray, aux: np.ndarray, out: np.ndarray, p: np.ndarray
     tooth period, bounded by the time since the last edge (so it decays when the
     engine stops) and 0 after ``timeout``.
     """
-    r = np.empty(9)
+    r = np.empty(N_SENS)
+    sensor_vector_into(x, aux, out, p, timeout, z, mean_mode, r)
+    return r[:9]
+
+
+@njit(cache=True, error_model="numpy")
+def sensor_vector_into(
+    x: np.ndarray, aux: np.ndarray, out: np.ndarray, p: np.ndarray, timeout: float, z: np.ndarray, mean_mode: bool, r: np.ndarray
+) -> None:
+    """:func:`sensor_vector` written into ``r`` (length N_SENS): the 9 values, then t [s] and pinion engaged."""
     rpm = 30.0 / math.pi
     t = aux[A_T]
     ntooth = int(p[P_TOOTHN])
@@ -1013,26 +1091,30 @@ def sensor_vector(x: np.ndarray, aux: np.ndarray, out: np.ndarray, p: np.ndarray
     r[6] = out[O_I_ALT] + z[5]
     r[7] = x[X_T_COOL] + z[6]
     r[8] = x[X_FUEL] * 1e3
-    return r
+    r[9] = t
+    r[10] = 1.0 if aux[A_PINION] == PINION_ENGAGED else 0.0
 
 
 @njit(cache=True, error_model="numpy")
-def advance_and_sense(
-    x: np.ndarray,
-    u: np.ndarray,
-    p: np.ndarray,
-    offs: np.ndarray,
-    ocv_x: np.ndarray,
-    ocv_y: np.ndarray,
-    eff_x: np.ndarray,
-    eff_y: np.ndarray,
-    aux: np.ndarray,
-    cyl: np.ndarray,
-    out: np.ndarray,
-    dt: float,
-    timeout: float,
-    z: np.ndarray,
-) -> np.ndarray:
-    """:func:`advance` then :func:`sensor_vector` in one compiled call (one dispatch per period)."""
-    advance(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, dt)
-    return sensor_vector(x, aux, out, p, timeout, z, False)
+def advance_packed(w: np.ndarray, packed: np.ndarray, cyl: np.ndarray, dt: float) -> None:
+    """One control period on the packed arrays (work array ``w``, see :func:`work_layout`).
+
+    :func:`advance`, then the sensors with the next row of the noise block (its index
+    in ``w`` is advanced here) into the sensor slots of ``w``: one compiled call of
+    four arguments per period, nothing allocated.
+    """
+    ncyl = cyl.shape[0]
+    nx = N_FIXED + ncyl
+    o_u, o_aux, o_out, o_sens, o_ni, o_noise, o_scr, o_end = work_layout(ncyl)
+    x = w[:nx]
+    u = w[o_u:o_aux]
+    aux = w[o_aux:o_out]
+    out = w[o_out:o_sens]
+    p, offs, ocv_x, ocv_y, eff_x, eff_y = unpack_params(packed, ncyl)
+    _advance(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, dt, w[o_scr:o_end])
+    i = int(w[o_ni])
+    if i >= NOISE_ROWS:  # the caller refills the block (numpy's seeded generator) before this
+        raise ValueError("noise block exhausted")
+    w[o_ni] = i + 1
+    z = w[o_noise + N_NOISE * i : o_noise + N_NOISE * (i + 1)]
+    sensor_vector_into(x, aux, out, p, p[P_SPDTO], z, False, w[o_sens:o_ni])

@@ -150,6 +150,7 @@ class TrueState:
 
 
 _SENSOR_FIELDS = tuple(f.name for f in fields(SensorReadings))
+_object_setattr = object.__setattr__  # bypasses the frozen dataclass's __setattr__ (used on a fresh instance only)
 
 
 class Plant:
@@ -181,11 +182,19 @@ class Plant:
         self._rng = np.random.default_rng(seed)
         ic = initial or InitialConditions()
         ncyl = params.engine.cylinders
-        self._x = np.zeros(core.N_FIXED + ncyl)
-        self._aux = np.zeros(core.N_AUX)
+        # one work array for everything the per-period compiled call touches (core.work_layout);
+        # x, u, aux, out, the sensor slots and the noise block are views into it
+        o_u, o_aux, o_out, o_sens, o_ni, o_noise, o_scr, o_end = core.work_layout(ncyl)
+        self._w = np.zeros(o_end)
+        self._x = self._w[: core.N_FIXED + ncyl]
+        self._u = self._w[o_u:o_aux]
+        self._aux = self._w[o_aux:o_out]
+        self._out = self._w[o_out:o_sens]
+        self._sens = self._w[o_sens:o_ni]
+        self._ni = o_ni  # index of the next unused noise row (a float slot of the work array)
+        self._noise = self._w[o_noise:o_scr].reshape(core.NOISE_ROWS, core.N_NOISE)
+        self._w[o_ni] = core.NOISE_ROWS  # empty: drawn at the first use
         self._cyl = np.zeros((ncyl, core.N_CYL_COLS))
-        self._out = np.zeros(core.N_OUT)
-        self._u = np.zeros(core.N_U)
         theta_deg = params.engine.cyl1_initial_angle_deg if ic.crank_angle_deg is None else ic.crank_angle_deg
         w = ic.engine_speed_rpm / RPM
         x = self._x
@@ -199,6 +208,8 @@ class Plant:
         self._mode = resolution
         self._inputs = PlantInputs(ambient_temp_C=ic.ambient_temp_C)
         self._fill_inputs(SAFE_COMMAND, self._inputs)
+        self._filled_cmd: ActuatorCommand | None = None  # what u holds (identity), refilled on change
+        self._filled_inp: PlantInputs | None = None
         core.init_cylinders(x, self._u, self._arr.p, self._arr.offsets, self._cyl, w > 0.0)
         self._noise_sigma = np.array(
             [
@@ -213,9 +224,6 @@ class Plant:
         )
         # noise drawn in blocks from the seeded generator (one draw per period and signal)
         self._timeout = params.sensors.speed_timeout_s
-        self._noise = np.zeros((512, 7))
-        self._noise_i = self._noise.shape[0]
-        self._filled: tuple[ActuatorCommand, PlantInputs] | None = None
         self._last_cmd: ActuatorCommand = SAFE_COMMAND
         self._active: ActuatorCommand = SAFE_COMMAND
         self._misses = 0
@@ -234,20 +242,26 @@ class Plant:
         core.rhs(self._x, self._u, *self._arrays(), self._aux, self._cyl, dx, self._out)
 
     def _fill_inputs(self, cmd: ActuatorCommand, inp: PlantInputs) -> None:
-        # one slice assignment in core.U_* order (11 numpy item writes cost ~1.5 us a period)
-        self._u[:] = (
-            1.0 if cmd.solenoid else 0.0,  # U_SOLENOID
-            0.0 if cmd.starter_mode == "battery" else 1.0,  # U_MODE
-            cmd.starter_torque_cmd_Nm,  # U_TAU_CMD
-            1.0 if cmd.injection_enable else 0.0,  # U_INJ
-            max(cmd.fuel_mass_mg_per_stroke, 0.0) * 1e-6,  # U_FUEL [kg]
-            max(inp.load_torque_Nm, 0.0),  # U_LOAD
-            1.0 if inp.alternator_enable else 0.0,  # U_ALT_EN
-            inp.alternator_vref_V,  # U_VREF
-            inp.ambient_temp_C,  # U_T_AMB
-            inp.electrical_load_A,  # U_I_LOAD
-            1.0 if inp.belt_connected else 0.0,  # U_BELT
-        )
+        self._fill_command(cmd)
+        self._fill_plant_inputs(inp)
+
+    def _fill_command(self, cmd: ActuatorCommand) -> None:
+        # item writes (5 cost ~0.2 us; a slice assignment from a tuple ~0.3 us)
+        u = self._u
+        u[core.U_SOLENOID] = 1.0 if cmd.solenoid else 0.0
+        u[core.U_MODE] = 0.0 if cmd.starter_mode == "battery" else 1.0
+        u[core.U_TAU_CMD] = cmd.starter_torque_cmd_Nm
+        u[core.U_INJ] = 1.0 if cmd.injection_enable else 0.0
+        u[core.U_FUEL] = max(cmd.fuel_mass_mg_per_stroke, 0.0) * 1e-6  # [kg]
+
+    def _fill_plant_inputs(self, inp: PlantInputs) -> None:
+        u = self._u
+        u[core.U_LOAD] = max(inp.load_torque_Nm, 0.0)
+        u[core.U_ALT_EN] = 1.0 if inp.alternator_enable else 0.0
+        u[core.U_VREF] = inp.alternator_vref_V
+        u[core.U_T_AMB] = inp.ambient_temp_C
+        u[core.U_I_LOAD] = inp.electrical_load_A
+        u[core.U_BELT] = 1.0 if inp.belt_connected else 0.0
 
     # ------------------------------------------------------------------ public API
     @property
@@ -308,12 +322,14 @@ class Plant:
             self._tripped = False
             self._last_cmd = cmd
             self._active = cmd
-        if self._filled is None or self._filled[0] is not self._active or self._filled[1] is not inputs:
-            self._fill_inputs(self._active, inputs)
-            self._filled = (self._active, inputs)
+        if self._filled_cmd is not self._active:
+            self._fill_command(self._active)
+            self._filled_cmd = self._active
+        if self._filled_inp is not inputs:
+            self._fill_plant_inputs(inputs)
+            self._filled_inp = inputs
         self._inputs = inputs
-        use_mean = self._choose_mean()
-        if use_mean:
+        if self._mode != "crank" and self._choose_mean():
             if self._resolution != "mean":
                 meanvalue.enter(self._x, self._u, self._arr.p, self._arr.offsets, self._aux, self._cyl)
             meanvalue.advance_mean(self._x, self._u, *self._arrays(), self._mv, self._aux, self._out, dt_s)
@@ -324,12 +340,11 @@ class Plant:
                     self._x, self._u, self._arr.p, self._arr.offsets, self._aux, self._cyl, float(self._out[core.O_TAU_ALT])
                 )
             self._resolution = "crank"
-            a = self._arr
-            v = core.advance_and_sense(
-                self._x, self._u, a.p, a.offsets, a.ocv_soc, a.ocv_V, a.eff_n, a.eff,
-                self._aux, self._cyl, self._out, dt_s, self._timeout, self._next_noise(),
-            ).tolist()
-            return self._readings(v)
+            if self._w[self._ni] >= core.NOISE_ROWS:
+                self._refill_noise()
+            # one compiled call: integrate the period, take the next noise row, write the sensors
+            core.advance_packed(self._w, self._arr.packed, self._cyl, dt_s)
+            return self._readings(self._sens.tolist())
         return self._sensors()
 
     def _choose_mean(self) -> bool:
@@ -352,40 +367,49 @@ class Plant:
         """The sensor readings of the present state (without advancing time)."""
         return self._sensors()
 
+    def _refill_noise(self) -> None:
+        # the same draws as one block of (NOISE_ROWS, N_NOISE) standard normals, scaled
+        self._noise[:] = self._rng.standard_normal(self._noise.shape) * self._noise_sigma
+        self._w[self._ni] = 0.0
+
     def _next_noise(self) -> np.ndarray:
-        if self._noise_i >= self._noise.shape[0]:
-            self._noise = self._rng.standard_normal(self._noise.shape) * self._noise_sigma
-            self._noise_i = 0
-        z = self._noise[self._noise_i]
-        self._noise_i += 1
-        return z
+        if self._w[self._ni] >= core.NOISE_ROWS:
+            self._refill_noise()
+        i = int(self._w[self._ni])
+        self._w[self._ni] = i + 1
+        return self._noise[i]
 
     def _sensors(self) -> SensorReadings:
-        v = core.sensor_vector(
-            self._x, self._aux, self._out, self._arr.p, self._timeout, self._next_noise(), self._resolution == "mean"
-        ).tolist()
-        return self._readings(v)
+        core.sensor_vector_into(
+            self._x, self._aux, self._out, self._arr.p, self._timeout, self._next_noise(), self._resolution == "mean", self._sens
+        )
+        return self._readings(self._sens.tolist())
 
     def _readings(self, v: list[float]) -> SensorReadings:
-        values = (
-            float(self._aux[core.A_T]),
-            v[0],
-            v[1],
-            v[2],
-            v[3],
-            self._active.solenoid,
-            bool(self._aux[core.A_PINION] == PINION_ENGAGED),
-            v[4],
-            v[5],
-            v[6],
-            v[7],
-            v[8],
-            self._tripped,
-        )
-        # a frozen dataclass built without its __init__ (13 object.__setattr__ calls cost ~2 us a
-        # period, as much as the physics at cranking speed); same fields, same immutability
+        # v: core.sensor_vector_into's slots (9 sensor values, t, pinion engaged). A frozen
+        # dataclass built without its __init__ (13 object.__setattr__ calls cost ~2 us a period,
+        # as much as the physics at cranking speed): its __dict__ set from one dict display;
+        # same fields, same immutability
         r = object.__new__(SensorReadings)
-        r.__dict__.update(zip(_SENSOR_FIELDS, values))
+        _object_setattr(
+            r,
+            "__dict__",
+            {
+                "t_s": v[9],
+                "crank_angle_deg": v[0],
+                "engine_speed_rpm": v[1],
+                "starter_current_A": v[2],
+                "starter_speed_rpm": v[3],
+                "solenoid_feedback": self._active.solenoid,
+                "pinion_engaged": v[10] > 0.5,
+                "battery_voltage_V": v[4],
+                "battery_current_A": v[5],
+                "alternator_current_A": v[6],
+                "coolant_temp_C": v[7],
+                "fuel_used_g": v[8],
+                "watchdog_tripped": self._tripped,
+            },
+        )
         return r
 
     def true_state(self) -> TrueState:
