@@ -358,17 +358,17 @@ def work_layout(ncyl: int) -> tuple:
     o_ni = o_sens + N_SENS
     o_noise = o_ni + 1
     o_scr = o_noise + NOISE_ROWS * N_NOISE
-    return o_u, o_aux, o_out, o_sens, o_ni, o_noise, o_scr, o_scr + 6 * nx
+    return o_u, o_aux, o_out, o_sens, o_ni, o_noise, o_scr, o_scr + 6 * nx + 2
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def cycle_position(theta: float, offset: float) -> float:
     """A cylinder's position in its own 720 deg cycle, in [-2 pi, 2 pi), 0 = its firing TDC."""
     y = theta - offset + TWO_PI
     return y - FOUR_PI * math.floor(y / FOUR_PI) - TWO_PI
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def friction_coefficients(temp_C: float, p: np.ndarray) -> tuple[float, float, float]:
     """kfr1..kfr3 from eq. (18) at the coolant temperature."""
     k1 = max(friction_coefficient(p[P_AFR1], p[P_BFR1], temp_C), p[P_KMIN])
@@ -396,6 +396,49 @@ def rhs(
 
     Pure in (x, u, p, modes): the modes (``aux``, ``cyl``) are only read.
     """
+    theta = x[X_THETA]
+    rhs_sc(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, dx, out, math.sin(theta), math.cos(theta))
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def sincos_shifted(a: float, s_a: float, c_a: float, b: float) -> tuple[float, float]:
+    """sin b and cos b from s_a = sin a, c_a = cos a for b near a (the RK stages of one sub-step).
+
+    Angle addition with the series of sin and cos of the shift d = b - a (exact in
+    floating point for a, b of the same sign and size); truncation below 1e-18 for
+    |d| <= 0.1 rad, beyond that sin and cos of b directly.
+    """
+    d = b - a
+    if abs(d) > 0.1:
+        return math.sin(b), math.cos(b)
+    d2 = d * d
+    sd = d * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0) * (1.0 - d2 * (1.0 / 72.0)))))
+    cd = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0) * (1.0 - d2 * (1.0 / 56.0) * (1.0 - d2 * (1.0 / 90.0)))))
+    return s_a * cd + c_a * sd, c_a * cd - s_a * sd
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def rhs_sc(
+    x: np.ndarray,
+    u: np.ndarray,
+    p: np.ndarray,
+    offs: np.ndarray,
+    ocv_x: np.ndarray,
+    ocv_y: np.ndarray,
+    eff_x: np.ndarray,
+    eff_y: np.ndarray,
+    aux: np.ndarray,
+    cyl: np.ndarray,
+    dx: np.ndarray,
+    out: np.ndarray,
+    s0: float,
+    c0: float,
+) -> None:
+    """:func:`rhs` with ``s0, c0`` = sin and cos of the crank angle ``x[X_THETA]`` given.
+
+    The integrator evaluates the trig functions once per sub-step and passes those of
+    the stage angles from :func:`sincos_shifted`.
+    """
     ncyl = offs.shape[0]
     theta = x[X_THETA]
     w = x[X_OMEGA]
@@ -421,19 +464,26 @@ def rhs(
     woschni_k = p[P_WOSK]  # 129.8 D^-0.2 of eq. (33), precomputed (a pow per evaluation otherwise)
     pi_bore = math.pi * p[P_BORE]
     hl = p[P_HL] > 0.5
-    s0 = math.sin(theta)
-    c0 = math.cos(theta)
+    sn2_prev = -1.0
+    sq = 1.0
+    isq = 1.0
+    iqsq = 1.0
     for c in range(ncyl):
         # fused crank-slider kinematics (the same formulas as plant_sim.engine): sin/cos of the
         # cylinder's angle from those of cylinder 1 and the constant phase offset
         sn = s0 * cyl[c, C_COFF] - c0 * cyl[c, C_SOFF]
         cs = c0 * cyl[c, C_COFF] + s0 * cyl[c, C_SOFF]
-        q = lam * lam - sn * sn
-        sq = math.sqrt(q)
+        sn2 = sn * sn
+        if sn2 != sn2_prev:  # cylinders 180 deg apart share sin^2: one root and reciprocals for both
+            q = lam * lam - sn2
+            sq = math.sqrt(q)
+            isq = 1.0 / sq
+            iqsq = isq / q
+            sn2_prev = sn2
         s2 = 2.0 * sn * cs
-        lev = sn + s2 / (2.0 * sq)  # lever of eq. (11), (14)
+        lev = sn + 0.5 * s2 * isq  # lever of eq. (11), (14)
         dxdth = r * lev  # dx_pis/dtheta, from eq. (16)
-        d2x = r * (cs + (cs * cs - sn * sn) / sq + s2 * sn * cs / (2.0 * q * sq))
+        d2x = r * (cs + (cs * cs - sn2) * isq + 0.5 * s2 * sn * cs * iqsq)
         j_rec += mrec * dxdth * dxdth  # eq. (15): the theta-ddot part of the inertia force
         rec_w2 += mrec * dxdth * d2x * w * w  # eq. (15): the theta-dot^2 part
         if cyl[c, C_CLOSED] > 0.5:
@@ -648,7 +698,7 @@ def rhs(
     out[O_OCV] = ocv
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def close_cylinder(c: int, ph: float, x: np.ndarray, u: np.ndarray, p: np.ndarray, cyl: np.ndarray, at_angle: float) -> None:
     """Valves close at cycle position ``at_angle`` with the intake charge; compress it to ``ph``."""
     lam = p[P_LROD] / p[P_RCR]
@@ -666,7 +716,7 @@ def close_cylinder(c: int, ph: float, x: np.ndarray, u: np.ndarray, p: np.ndarra
     x[X_P0 + c] = polytropic_pressure(p_ref, v_ref, v, p[P_GAMMA])  # eq. (12), rest of the sub-step
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def open_cylinder(c: int, x: np.ndarray, p: np.ndarray, cyl: np.ndarray) -> None:
     """Exhaust valve opens: cylinder at ambient pressure until the next IVC."""
     cyl[c, C_CLOSED] = 0.0
@@ -675,7 +725,7 @@ def open_cylinder(c: int, x: np.ndarray, p: np.ndarray, cyl: np.ndarray) -> None
     x[X_P0 + c] = p[P_PAMB]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _crossed(th_old: float, th_new: float, ref: float) -> int:
     """+1 if the angle ref (mod 4 pi) was passed forwards, -1 backwards, 0 if not."""
     k_old = math.floor((th_old - ref) / FOUR_PI)
@@ -688,6 +738,20 @@ def _crossed(th_old: float, th_new: float, ref: float) -> int:
 
 
 @njit(cache=True, error_model="numpy")
+def _snap_unit(v: float) -> float:
+    """sin/cos of a phase offset, rounding-level residues snapped to 0 and +-1 (sin(pi) = 1.2e-16).
+
+    Cylinders 180 deg apart then have bit-identical sin^2 of their angle, and :func:`rhs_sc`
+    computes the square root of the crank-slider kinematics once for them.
+    """
+    if abs(v) < 1e-12:
+        return 0.0
+    if abs(abs(v) - 1.0) < 1e-12:
+        return math.copysign(1.0, v)
+    return v
+
+
+@njit(cache=True, error_model="numpy")
 def init_cylinders(x: np.ndarray, u: np.ndarray, p: np.ndarray, offs: np.ndarray, cyl: np.ndarray, running: bool) -> None:
     """Set valve modes from the angle; closed cylinders hold the charge they trapped.
 
@@ -697,8 +761,8 @@ def init_cylinders(x: np.ndarray, u: np.ndarray, p: np.ndarray, offs: np.ndarray
     lam = p[P_LROD] / p[P_RCR]
     for c in range(offs.shape[0]):
         ph = cycle_position(x[X_THETA], offs[c])
-        cyl[c, C_SOFF] = math.sin(offs[c])
-        cyl[c, C_COFF] = math.cos(offs[c])
+        cyl[c, C_SOFF] = _snap_unit(math.sin(offs[c]))
+        cyl[c, C_COFF] = _snap_unit(math.cos(offs[c]))
         cyl[c, C_PMAX_LAST] = p[P_PAMB]
         if p[P_IVC] <= ph <= p[P_EVO]:
             if running:
@@ -713,7 +777,7 @@ def init_cylinders(x: np.ndarray, u: np.ndarray, p: np.ndarray, offs: np.ndarray
     _ = lam
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def handle_events(
     x_old: np.ndarray,
     x: np.ndarray,
@@ -852,7 +916,7 @@ def handle_events(
     return changed
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _recip_inertia(theta: float, p: np.ndarray, offs: np.ndarray) -> float:
     j = 0.0
     for c in range(offs.shape[0]):
@@ -862,7 +926,7 @@ def _recip_inertia(theta: float, p: np.ndarray, offs: np.ndarray) -> float:
     return j
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _check_breakaway(x: np.ndarray, aux: np.ndarray, out: np.ndarray) -> bool:
     if aux[A_STUCK] > 0.5 and abs(out[O_TAU_DRIVE]) > out[O_TAU_STATIC]:
         aux[A_STUCK] = 0.0
@@ -870,7 +934,7 @@ def _check_breakaway(x: np.ndarray, aux: np.ndarray, out: np.ndarray) -> bool:
     return False
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _angle_event_fraction(th0: float, th1: float, p: np.ndarray, offs: np.ndarray, inj: bool) -> float:
     """Fraction of the sub-step th0 -> th1 at which the first EVO or SOI is crossed (2.0: none)."""
     if th1 == th0:
@@ -897,7 +961,30 @@ def _angle_event_fraction(th0: float, th1: float, p: np.ndarray, offs: np.ndarra
     return best
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _rhs_at(
+    x: np.ndarray,
+    u: np.ndarray,
+    p: np.ndarray,
+    offs: np.ndarray,
+    ocv_x: np.ndarray,
+    ocv_y: np.ndarray,
+    eff_x: np.ndarray,
+    eff_y: np.ndarray,
+    aux: np.ndarray,
+    cyl: np.ndarray,
+    dx: np.ndarray,
+    out: np.ndarray,
+    sc: np.ndarray,
+) -> None:
+    """:func:`rhs` at a sub-step start, keeping sin and cos of its crank angle in ``sc`` for the stages."""
+    theta = x[X_THETA]
+    sc[0] = math.sin(theta)
+    sc[1] = math.cos(theta)
+    rhs_sc(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, dx, out, sc[0], sc[1])
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _rk_step(
     x: np.ndarray,
     u: np.ndarray,
@@ -917,34 +1004,48 @@ def _rk_step(
     k3: np.ndarray,
     k4: np.ndarray,
     xt: np.ndarray,
+    sc: np.ndarray,
 ) -> None:
-    """One explicit Runge-Kutta step of size h from x with k1 = f(x) given (in place)."""
+    """One explicit Runge-Kutta step of size h from x with k1 = f(x) given (in place).
+
+    ``sc`` holds sin and cos of ``x[X_THETA]`` (from :func:`_rhs_at`); the stages get theirs
+    from :func:`sincos_shifted`.
+    """
     n = x.shape[0]
+    a = x[X_THETA]
+    s_a = sc[0]
+    c_a = sc[1]
     if order == 4:  # classical RK4
         for i in range(n):
             xt[i] = x[i] + 0.5 * h * k1[i]
-        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out)
+        s_t, c_t = sincos_shifted(a, s_a, c_a, xt[X_THETA])
+        rhs_sc(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out, s_t, c_t)
         for i in range(n):
             xt[i] = x[i] + 0.5 * h * k2[i]
-        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k3, out)
+        s_t, c_t = sincos_shifted(a, s_a, c_a, xt[X_THETA])
+        rhs_sc(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k3, out, s_t, c_t)
         for i in range(n):
             xt[i] = x[i] + h * k3[i]
-        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k4, out)
+        s_t, c_t = sincos_shifted(a, s_a, c_a, xt[X_THETA])
+        rhs_sc(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k4, out, s_t, c_t)
         for i in range(n):
             x[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     elif order == 3:  # Kutta's third order
         for i in range(n):
             xt[i] = x[i] + 0.5 * h * k1[i]
-        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out)
+        s_t, c_t = sincos_shifted(a, s_a, c_a, xt[X_THETA])
+        rhs_sc(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out, s_t, c_t)
         for i in range(n):
             xt[i] = x[i] - h * k1[i] + 2.0 * h * k2[i]
-        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k3, out)
+        s_t, c_t = sincos_shifted(a, s_a, c_a, xt[X_THETA])
+        rhs_sc(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k3, out, s_t, c_t)
         for i in range(n):
             x[i] = x[i] + h / 6.0 * (k1[i] + 4.0 * k2[i] + k3[i])
     else:  # Heun
         for i in range(n):
             xt[i] = x[i] + h * k1[i]
-        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out)
+        s_t, c_t = sincos_shifted(a, s_a, c_a, xt[X_THETA])
+        rhs_sc(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out, s_t, c_t)
         for i in range(n):
             x[i] = x[i] + 0.5 * h * (k1[i] + k2[i])
 
@@ -965,10 +1066,10 @@ def advance(
     dt: float,
 ) -> None:
     """Advance the crank-angle model by ``dt`` with equal explicit Runge-Kutta sub-steps (in place)."""
-    _advance(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, dt, np.empty(6 * x.shape[0]))
+    _advance(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, dt, np.empty(6 * x.shape[0] + 2))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _advance(
     x: np.ndarray,
     u: np.ndarray,
@@ -984,7 +1085,7 @@ def _advance(
     dt: float,
     scratch: np.ndarray,
 ) -> None:
-    """:func:`advance` with the six stage vectors in ``scratch`` (length 6 n; no allocation per period)."""
+    """:func:`advance` with the stage vectors in ``scratch`` (length 6 n + 2; no allocation per period)."""
     n = x.shape[0]
     k1 = scratch[:n]
     k2 = scratch[n : 2 * n]
@@ -992,8 +1093,9 @@ def _advance(
     k4 = scratch[3 * n : 4 * n]
     xt = scratch[4 * n : 5 * n]
     x_old = scratch[5 * n : 6 * n]
+    sc = scratch[6 * n : 6 * n + 2]  # sin, cos of the crank angle at the sub-step start
     # sub-step count: angle limit at the fastest plausible speed of this period, and the time limit
-    rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+    _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
     w_est = abs(x[X_OMEGA]) + abs(k1[X_OMEGA]) * dt
     nsub = int(math.ceil(max(w_est * dt / p[P_HDEG], dt / p[P_HMAX]) - 1e-9))
     if nsub < 1:
@@ -1005,10 +1107,10 @@ def _advance(
     order = int(p[P_METHOD])
     for _ in range(nsub):
         if _check_breakaway(x, aux, out):
-            rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+            _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
         for i in range(n):
             x_old[i] = x[i]
-        _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h, order, k1, k2, k3, k4, xt)
+        _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h, order, k1, k2, k3, k4, xt, sc)
         # an angle event (EVO, SOI) inside the sub-step: redo it in two parts split at the
         # event (its fraction from linear interpolation of the angle), so that the valve opens
         # or the fuel is latched at the event angle, not up to one sub-step late
@@ -1016,26 +1118,26 @@ def _advance(
         if f < 1.0 - 1e-6:
             for i in range(n):
                 x[i] = x_old[i]
-            rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+            _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
             h1 = max(f, 1e-6) * h
-            _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h1, order, k1, k2, k3, k4, xt)
+            _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h1, order, k1, k2, k3, k4, xt, sc)
             aux[A_T] += h1
-            rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+            _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
             handle_events(x_old, x, u, p, offs, aux, cyl, out, h1)
             for i in range(n):
                 x_old[i] = x[i]
-            rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+            _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
             h2 = h - h1
-            _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h2, order, k1, k2, k3, k4, xt)
+            _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h2, order, k1, k2, k3, k4, xt, sc)
             aux[A_T] += h2
-            rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+            _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
             if handle_events(x_old, x, u, p, offs, aux, cyl, out, h2):
-                rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+                _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
             continue
         aux[A_T] += h
-        rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+        _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
         if handle_events(x_old, x, u, p, offs, aux, cyl, out, h):
-            rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+            _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
     aux[A_NSUB] = nsub
 
 

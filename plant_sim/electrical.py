@@ -24,7 +24,7 @@ __all__ = [
 ]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def interp(x: float, xs: np.ndarray, ys: np.ndarray) -> float:
     """Piecewise-linear map, held constant outside its axis."""
     n = xs.shape[0]
@@ -39,7 +39,7 @@ def interp(x: float, xs: np.ndarray, ys: np.ndarray) -> float:
     return ys[i - 1] + f * (ys[i] - ys[i - 1])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def battery_ocv(soc: float, soc_axis: np.ndarray, ocv_axis: np.ndarray) -> float:
     """Open-circuit voltage OCV(SoC) from the map, eq. (40) [V]."""
     return interp(soc, soc_axis, ocv_axis)
