@@ -17,6 +17,7 @@ _jitcache.invalidate_if_stale()
 __all__ = [
     "pressure_rate",
     "wiebe_rate",
+    "wiebe_burnout",
     "wiebe_fraction",
     "double_wiebe_rate",
     "double_wiebe_fraction",
@@ -49,6 +50,12 @@ def wiebe_rate(theta: float, theta0: float, dtheta: float, a: float, m: float) -
     if y > 40.0:  # burnt out: the rate is below exp(-40) of its scale
         return 0.0
     return a * (m + 1.0) / dtheta * xm * math.exp(-y)
+
+
+@njit(cache=True, error_model="numpy")
+def wiebe_burnout(a: float, m: float) -> float:
+    """Position (theta - theta0) / dtheta beyond which :func:`wiebe_rate` is 0 (a x^(m+1) > 40)."""
+    return (40.0 / a) ** (1.0 / (m + 1.0))
 
 
 @njit(cache=True, error_model="numpy")

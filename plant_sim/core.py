@@ -30,12 +30,13 @@ import numpy as np
 from numba import njit
 
 from plant_sim.combustion import (
-    double_wiebe_rate,
     ignition_delay_ms,
     mean_piston_speed,
     pressure_rate,
     wall_area,
     watson_premixed_fraction,
+    wiebe_burnout,
+    wiebe_rate,
     woschni_coefficient,
     woschni_gas_velocity,
 )
@@ -78,6 +79,7 @@ from plant_sim.params import PlantParams
 
 TWO_PI = 2.0 * math.pi
 FOUR_PI = 4.0 * math.pi
+INV_FOUR_PI = 1.0 / FOUR_PI  # the cycle count of an angle by multiplication (a division per test otherwise)
 DEG = math.pi / 180.0
 
 # ----------------------------------------------------------------------------- state layout
@@ -176,7 +178,7 @@ _PNAMES = (
     "THC THFRAC THUA THRAD THOPEN THBAND "
     "TOOTHN TOOTHMISS TOOTH0 "
     "PAMB HDEG HMAX MESHDELAY ISOL LOCKTOL RCHG METHOD "
-    "WOSK NOCV NEFF SPDTO"
+    "WOSK NOCV NEFF SPDTO WENDP WENDD"
 ).split()
 N_P = len(_PNAMES)
 # index constants in _PNAMES order (checked below)
@@ -195,7 +197,8 @@ P_J1, P_JS, P_JESS, P_J2, P_RG, P_R1, P_R2, P_KB, P_CB, P_NCYL = range(10)
 P_WOSK = 97  # derived: the constant 129.8 D^-0.2 of eq. (33), not recomputed per evaluation
 P_NOCV, P_NEFF = 98, 99  # lengths of the OCV and alternator-efficiency maps in the packed array
 P_SPDTO = 100  # sensors.speed_timeout_s
-assert N_P == 101
+P_WENDP, P_WENDD = 101, 102  # derived: crank angle after its start beyond which a Wiebe phase has burnt out
+assert N_P == 103
 for _i, _n in enumerate(_PNAMES):
     assert globals()["P_" + _n] == _i, _n
 
@@ -309,6 +312,9 @@ class CoreArrays:
             "NOCV": len(bat.ocv_soc),
             "NEFF": len(a.efficiency_speed_rpm),
             "SPDTO": sen.speed_timeout_s,
+            # 1.0001 x the burn-out position: wiebe_rate is exactly 0 beyond (rhs skips its exp and log)
+            "WENDP": 1.0001 * wiebe_burnout(c.wiebe_a_premixed, c.wiebe_m_premixed) * c.wiebe_duration_premixed_deg * DEG,
+            "WENDD": 1.0001 * wiebe_burnout(c.wiebe_a_diffusion, c.wiebe_m_diffusion) * c.wiebe_duration_diffusion_deg * DEG,
         }
         # phase offset of each cylinder (by cylinder number) behind cylinder 1
         offs = np.zeros(e.cylinders)
@@ -365,7 +371,7 @@ def work_layout(ncyl: int) -> tuple:
 def cycle_position(theta: float, offset: float) -> float:
     """A cylinder's position in its own 720 deg cycle, in [-2 pi, 2 pi), 0 = its firing TDC."""
     y = theta - offset + TWO_PI
-    return y - FOUR_PI * math.floor(y / FOUR_PI) - TWO_PI
+    return y - FOUR_PI * math.floor(y * INV_FOUR_PI) - TWO_PI
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -497,18 +503,13 @@ def rhs_sc(
             dq = 0.0
             if cyl[c, C_BURN] > 0.5:
                 ph = cycle_position(theta, offs[c])
-                xb = double_wiebe_rate(  # eq. (29)
-                    ph,
-                    cyl[c, C_KP],
-                    cyl[c, C_TH0P],
-                    p[P_WDP],
-                    p[P_WAP],
-                    p[P_WMP],
-                    cyl[c, C_TH0D],
-                    p[P_WDD],
-                    p[P_WAD],
-                    p[P_WMD],
-                )
+                # eq. (29), the double Wiebe of combustion.double_wiebe_rate: kp x premixed +
+                # (1 - kp) x diffusion rate, a phase skipped once burnt out (its rate is 0 there)
+                xb = 0.0
+                if ph < cyl[c, C_TH0P] + p[P_WENDP]:
+                    xb += cyl[c, C_KP] * wiebe_rate(ph, cyl[c, C_TH0P], p[P_WDP], p[P_WAP], p[P_WMP])
+                if ph < cyl[c, C_TH0D] + p[P_WENDD]:
+                    xb += (1.0 - cyl[c, C_KP]) * wiebe_rate(ph, cyl[c, C_TH0D], p[P_WDD], p[P_WAD], p[P_WMD])
                 qin = cyl[c, C_MF] * p[P_LHV] * p[P_ETAC] * xb * w  # eq. (28), per second
                 dq += qin
                 q_in_total += qin
@@ -728,8 +729,8 @@ def open_cylinder(c: int, x: np.ndarray, p: np.ndarray, cyl: np.ndarray) -> None
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _crossed(th_old: float, th_new: float, ref: float) -> int:
     """+1 if the angle ref (mod 4 pi) was passed forwards, -1 backwards, 0 if not."""
-    k_old = math.floor((th_old - ref) / FOUR_PI)
-    k_new = math.floor((th_new - ref) / FOUR_PI)
+    k_old = math.floor((th_old - ref) * INV_FOUR_PI)
+    k_new = math.floor((th_new - ref) * INV_FOUR_PI)
     if k_new > k_old:
         return 1
     if k_new < k_old:
@@ -953,7 +954,7 @@ def _angle_event_fraction(th0: float, th1: float, p: np.ndarray, offs: np.ndarra
             if _crossed(th0, th1, ref) != 0:
                 # the crossed angle ref + 4 pi k nearest inside [th0, th1]
                 lo = min(th0, th1)
-                kk = math.ceil((lo - ref) / FOUR_PI)
+                kk = math.ceil((lo - ref) * INV_FOUR_PI)
                 th_e = ref + kk * FOUR_PI
                 f = (th_e - th0) / (th1 - th0)
                 if 0.0 <= f < best:

@@ -110,5 +110,7 @@ def ess_torque_target(
         tau = min(tau, p_max / w)
     a = r_w / (kt * kt)
     c = eta * i_lim * max(v_bus, 0.0)
+    if a * tau * tau + w * tau <= c:  # within the DC limit: tau <= tau_i, the root below (no sqrt)
+        return tau
     tau_i = (-w + math.sqrt(w * w + 4.0 * a * c)) / (2.0 * a)
     return min(tau, tau_i)
