@@ -364,7 +364,7 @@ def work_layout(ncyl: int) -> tuple:
     o_ni = o_sens + N_SENS
     o_noise = o_ni + 1
     o_scr = o_noise + NOISE_ROWS * N_NOISE
-    return o_u, o_aux, o_out, o_sens, o_ni, o_noise, o_scr, o_scr + 6 * nx + 2
+    return o_u, o_aux, o_out, o_sens, o_ni, o_noise, o_scr, o_scr + 6 * nx + 3
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -978,10 +978,21 @@ def _rhs_at(
     out: np.ndarray,
     sc: np.ndarray,
 ) -> None:
-    """:func:`rhs` at a sub-step start, keeping sin and cos of its crank angle in ``sc`` for the stages."""
+    """:func:`rhs` at a sub-step start, keeping sin and cos of its crank angle in ``sc`` for the stages.
+
+    ``sc`` = (sin, cos, angle) of the previous start: the new ones follow by
+    :func:`sincos_shifted` (the sub-step is small); :func:`_advance` computes them
+    directly once per control period (``sc[2]`` = NaN), so rounding cannot accumulate.
+    """
     theta = x[X_THETA]
-    sc[0] = math.sin(theta)
-    sc[1] = math.cos(theta)
+    if sc[2] == theta:
+        pass
+    elif math.isnan(sc[2]):
+        sc[0] = math.sin(theta)
+        sc[1] = math.cos(theta)
+    else:
+        sc[0], sc[1] = sincos_shifted(sc[2], sc[0], sc[1], theta)
+    sc[2] = theta
     rhs_sc(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, dx, out, sc[0], sc[1])
 
 
@@ -1067,7 +1078,7 @@ def advance(
     dt: float,
 ) -> None:
     """Advance the crank-angle model by ``dt`` with equal explicit Runge-Kutta sub-steps (in place)."""
-    _advance(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, dt, np.empty(6 * x.shape[0] + 2))
+    _advance(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, dt, np.empty(6 * x.shape[0] + 3))
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -1086,7 +1097,7 @@ def _advance(
     dt: float,
     scratch: np.ndarray,
 ) -> None:
-    """:func:`advance` with the stage vectors in ``scratch`` (length 6 n + 2; no allocation per period)."""
+    """:func:`advance` with the stage vectors in ``scratch`` (length 6 n + 3; no allocation per period)."""
     n = x.shape[0]
     k1 = scratch[:n]
     k2 = scratch[n : 2 * n]
@@ -1094,7 +1105,8 @@ def _advance(
     k4 = scratch[3 * n : 4 * n]
     xt = scratch[4 * n : 5 * n]
     x_old = scratch[5 * n : 6 * n]
-    sc = scratch[6 * n : 6 * n + 2]  # sin, cos of the crank angle at the sub-step start
+    sc = scratch[6 * n : 6 * n + 3]  # sin, cos of the crank angle at the sub-step start, that angle
+    sc[2] = np.nan  # sin and cos directly at the period start (see _rhs_at)
     # sub-step count: angle limit at the fastest plausible speed of this period, and the time limit
     _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
     w_est = abs(x[X_OMEGA]) + abs(k1[X_OMEGA]) * dt
