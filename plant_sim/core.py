@@ -178,7 +178,7 @@ _PNAMES = (
     "THC THFRAC THUA THRAD THOPEN THBAND "
     "TOOTHN TOOTHMISS TOOTH0 "
     "PAMB HDEG HMAX MESHDELAY ISOL LOCKTOL RCHG METHOD "
-    "WOSK NOCV NEFF SPDTO WENDP WENDD"
+    "WOSK NOCV NEFF SPDTO WENDP WENDD VIVC VEVO"
 ).split()
 N_P = len(_PNAMES)
 # index constants in _PNAMES order (checked below)
@@ -198,7 +198,8 @@ P_WOSK = 97  # derived: the constant 129.8 D^-0.2 of eq. (33), not recomputed pe
 P_NOCV, P_NEFF = 98, 99  # lengths of the OCV and alternator-efficiency maps in the packed array
 P_SPDTO = 100  # sensors.speed_timeout_s
 P_WENDP, P_WENDD = 101, 102  # derived: crank angle after its start beyond which a Wiebe phase has burnt out
-assert N_P == 103
+P_VIVC, P_VEVO = 103, 104  # derived: cylinder volume at IVC and at EVO, eq. (13)
+assert N_P == 105
 for _i, _n in enumerate(_PNAMES):
     assert globals()["P_" + _n] == _i, _n
 
@@ -327,8 +328,12 @@ class CoreArrays:
             [np.zeros(N_P), offs, np.asarray(bat.ocv_soc, dtype=np.float64), np.asarray(bat.ocv_V, dtype=np.float64),
              np.asarray(a.efficiency_speed_rpm, dtype=np.float64), np.asarray(a.efficiency, dtype=np.float64)]
         )
+        v["VIVC"] = v["VEVO"] = 0.0
         for i, name in enumerate(_PNAMES):
             packed[i] = float(v[name])
+        lam = e.rod_length_m / e.crank_radius_m
+        packed[P_VIVC] = cylinder_volume(packed[P_IVC], packed[P_VCL], packed[P_CCOM], lam)
+        packed[P_VEVO] = cylinder_volume(packed[P_EVO], packed[P_VCL], packed[P_CCOM], lam)
         self.packed = packed
         self.p, self.offsets, self.ocv_soc, self.ocv_V, self.eff_n, self.eff = unpack_params(packed, e.cylinders)
 
@@ -412,15 +417,23 @@ def sincos_shifted(a: float, s_a: float, c_a: float, b: float) -> tuple[float, f
 
     Angle addition with the series of sin and cos of the shift d = b - a (exact in
     floating point for a, b of the same sign and size); truncation below 1e-18 for
-    |d| <= 0.1 rad, beyond that sin and cos of b directly.
+    |d| <= 0.1 rad, a larger shift is applied in pieces of at most 0.1 rad (about one
+    ulp each). No libm call: LLVM treats sin/cos as pure and hoisted a direct fallback
+    call out of its branch into every evaluation.
     """
     d = b - a
+    m = 1
     if abs(d) > 0.1:
-        return math.sin(b), math.cos(b)
+        m = int(abs(d) * 10.0) + 1
+        d = d / m
     d2 = d * d
     sd = d * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0) * (1.0 - d2 * (1.0 / 72.0)))))
     cd = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0) * (1.0 - d2 * (1.0 / 56.0) * (1.0 - d2 * (1.0 / 90.0)))))
-    return s_a * cd + c_a * sd, c_a * cd - s_a * sd
+    s = s_a
+    c = c_a
+    for _ in range(m):
+        s, c = s * cd + c * sd, c * cd - s * sd
+    return s, c
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -702,8 +715,18 @@ def rhs_sc(
 @njit(cache=True, error_model="numpy", _nrt=False)
 def close_cylinder(c: int, ph: float, x: np.ndarray, u: np.ndarray, p: np.ndarray, cyl: np.ndarray, at_angle: float) -> None:
     """Valves close at cycle position ``at_angle`` with the intake charge; compress it to ``ph``."""
+    v_ref = cylinder_volume(at_angle, p[P_VCL], p[P_CCOM], p[P_LROD] / p[P_RCR])
+    _close_cylinder_v(c, ph, x, u, p, cyl, v_ref)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _close_cylinder_v(c: int, ph: float, x: np.ndarray, u: np.ndarray, p: np.ndarray, cyl: np.ndarray, v_ref: float) -> None:
+    """:func:`close_cylinder` with the volume at closing given (handle_events: the constants P_VIVC, P_VEVO).
+
+    (With the volume computed inside, LLVM hoisted that loop-invariant, side-effect-free
+    sin/cos out of the event branches into every call of handle_events.)
+    """
     lam = p[P_LROD] / p[P_RCR]
-    v_ref = cylinder_volume(at_angle, p[P_VCL], p[P_CCOM], lam)
     t_ref = u[U_T_AMB] + 273.15 + p[P_TRISE]
     p_ref = p[P_PAMB]
     cyl[c, C_CLOSED] = 1.0
@@ -811,10 +834,10 @@ def handle_events(
             open_cylinder(c, x, p, cyl)
             changed = True
         if s_ivc == 1:
-            close_cylinder(c, ph, x, u, p, cyl, ivc)
+            _close_cylinder_v(c, ph, x, u, p, cyl, p[P_VIVC])
             changed = True
         elif s_evo == -1:  # rocked back through EVO: trapped at ambient there
-            close_cylinder(c, ph, x, u, p, cyl, evo)
+            _close_cylinder_v(c, ph, x, u, p, cyl, p[P_VEVO])
             changed = True
         # start of injection: latch fuel, ignition delay (31) and premixed fraction (30)
         if _crossed(th0, th1, off + soi) == 1 and cyl[c, C_CLOSED] > 0.5 and u[U_INJ] > 0.5 and u[U_FUEL] > 0.0:
@@ -981,18 +1004,13 @@ def _rhs_at(
     """:func:`rhs` at a sub-step start, keeping sin and cos of its crank angle in ``sc`` for the stages.
 
     ``sc`` = (sin, cos, angle) of the previous start: the new ones follow by
-    :func:`sincos_shifted` (the sub-step is small); :func:`_advance` computes them
-    directly once per control period (``sc[2]`` = NaN), so rounding cannot accumulate.
+    :func:`sincos_shifted` (the sub-step is small); :func:`_advance` sets them directly
+    once per control period, so rounding cannot accumulate.
     """
     theta = x[X_THETA]
-    if sc[2] == theta:
-        pass
-    elif math.isnan(sc[2]):
-        sc[0] = math.sin(theta)
-        sc[1] = math.cos(theta)
-    else:
+    if sc[2] != theta:
         sc[0], sc[1] = sincos_shifted(sc[2], sc[0], sc[1], theta)
-    sc[2] = theta
+        sc[2] = theta
     rhs_sc(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, dx, out, sc[0], sc[1])
 
 
@@ -1106,7 +1124,9 @@ def _advance(
     xt = scratch[4 * n : 5 * n]
     x_old = scratch[5 * n : 6 * n]
     sc = scratch[6 * n : 6 * n + 3]  # sin, cos of the crank angle at the sub-step start, that angle
-    sc[2] = np.nan  # sin and cos directly at the period start (see _rhs_at)
+    sc[0] = math.sin(x[X_THETA])  # directly once per period (see _rhs_at)
+    sc[1] = math.cos(x[X_THETA])
+    sc[2] = x[X_THETA]
     # sub-step count: angle limit at the fastest plausible speed of this period, and the time limit
     _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
     w_est = abs(x[X_OMEGA]) + abs(k1[X_OMEGA]) * dt
