@@ -422,15 +422,26 @@ def sincos_shifted(a: float, s_a: float, c_a: float, b: float) -> tuple[float, f
     call out of its branch into every evaluation.
     """
     d = b - a
-    m = 1
     if abs(d) > 0.1:
-        m = int(abs(d) * 10.0) + 1
-        d = d / m
+        return _sincos_shifted_pieces(s_a, c_a, d)
+    sd, cd = _sincos_series(d)
+    return s_a * cd + c_a * sd, c_a * cd - s_a * sd
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _sincos_series(d: float) -> tuple[float, float]:
+    """sin d and cos d by their series, for |d| <= 0.1 rad (truncation below 1e-18)."""
     d2 = d * d
     sd = d * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0) * (1.0 - d2 * (1.0 / 72.0)))))
     cd = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0) * (1.0 - d2 * (1.0 / 56.0) * (1.0 - d2 * (1.0 / 90.0)))))
-    s = s_a
-    c = c_a
+    return sd, cd
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _sincos_shifted_pieces(s: float, c: float, d: float) -> tuple[float, float]:
+    """:func:`sincos_shifted` for |d| > 0.1: the shift in m equal pieces of at most 0.1 rad."""
+    m = int(abs(d) * 10.0) + 1
+    sd, cd = _sincos_series(d / m)
     for _ in range(m):
         s, c = s * cd + c * sd, c * cd - s * sd
     return s, c
