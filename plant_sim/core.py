@@ -996,6 +996,17 @@ def _angle_event_fraction(th0: float, th1: float, p: np.ndarray, offs: np.ndarra
     return best
 
 
+SC_ANCHOR = 64  # sub-steps between direct evaluations of sin and cos of the crank angle
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _anchor_sincos(theta: float, sc: np.ndarray) -> None:
+    """sin, cos and the angle into ``sc`` (see :func:`_rhs_at`)."""
+    sc[0] = math.sin(theta)
+    sc[1] = math.cos(theta)
+    sc[2] = theta
+
+
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _rhs_at(
     x: np.ndarray,
@@ -1016,7 +1027,7 @@ def _rhs_at(
 
     ``sc`` = (sin, cos, angle) of the previous start: the new ones follow by
     :func:`sincos_shifted` (the sub-step is small); :func:`_advance` sets them directly
-    once per control period, so rounding cannot accumulate.
+    once per control period and every SC_ANCHOR sub-steps, so rounding cannot accumulate.
     """
     theta = x[X_THETA]
     if sc[2] != theta:
@@ -1135,9 +1146,7 @@ def _advance(
     xt = scratch[4 * n : 5 * n]
     x_old = scratch[5 * n : 6 * n]
     sc = scratch[6 * n : 6 * n + 3]  # sin, cos of the crank angle at the sub-step start, that angle
-    sc[0] = math.sin(x[X_THETA])  # directly once per period (see _rhs_at)
-    sc[1] = math.cos(x[X_THETA])
-    sc[2] = x[X_THETA]
+    _anchor_sincos(x[X_THETA], sc)  # directly once per period (see _rhs_at)
     # sub-step count: angle limit at the fastest plausible speed of this period, and the time limit
     _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
     w_est = abs(x[X_OMEGA]) + abs(k1[X_OMEGA]) * dt
@@ -1149,39 +1158,44 @@ def _advance(
     # of a sub-step (needed for the events) is the next k1, unless an event changed the modes,
     # so a sub-step costs (stages) evaluations: RK4 4, Kutta RK3 3, Heun RK2 2
     order = int(p[P_METHOD])
-    for _ in range(nsub):
-        if _check_breakaway(x, aux, out):
-            _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
-        for i in range(n):
-            x_old[i] = x[i]
-        _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h, order, k1, k2, k3, k4, xt, sc)
-        # an angle event (EVO, SOI) inside the sub-step: redo it in two parts split at the
-        # event (its fraction from linear interpolation of the angle), so that the valve opens
-        # or the fuel is latched at the event angle, not up to one sub-step late
-        f = _angle_event_fraction(x_old[X_THETA], x[X_THETA], p, offs, u[U_INJ] > 0.5)
-        if f < 1.0 - 1e-6:
-            for i in range(n):
-                x[i] = x_old[i]
-            _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
-            h1 = max(f, 1e-6) * h
-            _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h1, order, k1, k2, k3, k4, xt, sc)
-            aux[A_T] += h1
-            _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
-            handle_events(x_old, x, u, p, offs, aux, cyl, out, h1)
+    k = 0
+    while k < nsub:
+        if k > 0:  # long periods: sin and cos directly again every SC_ANCHOR sub-steps
+            _anchor_sincos(x[X_THETA], sc)
+        for _ in range(min(SC_ANCHOR, nsub - k)):
+            if _check_breakaway(x, aux, out):
+                _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
             for i in range(n):
                 x_old[i] = x[i]
-            _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
-            h2 = h - h1
-            _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h2, order, k1, k2, k3, k4, xt, sc)
-            aux[A_T] += h2
-            _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
-            if handle_events(x_old, x, u, p, offs, aux, cyl, out, h2):
+            _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h, order, k1, k2, k3, k4, xt, sc)
+            # an angle event (EVO, SOI) inside the sub-step: redo it in two parts split at the
+            # event (its fraction from linear interpolation of the angle), so that the valve opens
+            # or the fuel is latched at the event angle, not up to one sub-step late
+            f = _angle_event_fraction(x_old[X_THETA], x[X_THETA], p, offs, u[U_INJ] > 0.5)
+            if f < 1.0 - 1e-6:
+                for i in range(n):
+                    x[i] = x_old[i]
                 _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
-            continue
-        aux[A_T] += h
-        _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
-        if handle_events(x_old, x, u, p, offs, aux, cyl, out, h):
+                h1 = max(f, 1e-6) * h
+                _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h1, order, k1, k2, k3, k4, xt, sc)
+                aux[A_T] += h1
+                _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
+                handle_events(x_old, x, u, p, offs, aux, cyl, out, h1)
+                for i in range(n):
+                    x_old[i] = x[i]
+                _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
+                h2 = h - h1
+                _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h2, order, k1, k2, k3, k4, xt, sc)
+                aux[A_T] += h2
+                _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
+                if handle_events(x_old, x, u, p, offs, aux, cyl, out, h2):
+                    _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
+                continue
+            aux[A_T] += h
             _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
+            if handle_events(x_old, x, u, p, offs, aux, cyl, out, h):
+                _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
+        k += SC_ANCHOR
     aux[A_NSUB] = nsub
 
 

@@ -192,3 +192,19 @@ def test_rejects_bad_arguments(params):
         plant.step(None, INP, 0.0)
     with pytest.raises(ValueError):
         plant.set_resolution("fast")
+
+
+def test_readings_carry_every_field_and_stay_frozen(params):
+    """SensorReadings is built without its __init__ (plant._readings): same fields, still immutable."""
+    import dataclasses
+
+    from plant_sim.plant import SensorReadings
+
+    plant = Plant(params)
+    s = plant.step(crank_cmd(), INP, DT)
+    assert type(s) is SensorReadings
+    assert list(vars(s)) == [f.name for f in dataclasses.fields(SensorReadings)]
+    assert s.t_s == pytest.approx(DT) and s.solenoid_feedback is True and isinstance(s.pinion_engaged, bool)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.engine_speed_rpm = 1.0  # type: ignore[misc]
+    assert plant.sensors_now().t_s == s.t_s

@@ -221,3 +221,27 @@ def test_battery_maps(params):
     assert r(0.2, 25, 0.0045, 1.0, 0.02) > r(0.9, 25, 0.0045, 1.0, 0.02)
     assert r(0.9, -18, 0.0045, 1.0, 0.02) > 1.8 * r(0.9, 25, 0.0045, 1.0, 0.02)
     assert electrical.soc_rate(75.0, 75.0 * 3600.0) == pytest.approx(-1.0 / 3600.0)
+
+
+def test_wiebe_burnout_bounds_the_rate(params):
+    """eq. (29): beyond the burn-out position the rate is exactly 0 (the core skips the phase there)."""
+    c = params.combustion
+    for a, m, dur in ((c.wiebe_a_premixed, c.wiebe_m_premixed, c.wiebe_duration_premixed_deg),
+                      (c.wiebe_a_diffusion, c.wiebe_m_diffusion, c.wiebe_duration_diffusion_deg)):
+        dth = math.radians(dur)
+        xe = combustion.wiebe_burnout(a, m)
+        assert combustion.wiebe_rate(1.0001 * xe * dth, 0.0, dth, a, m) == 0.0
+        assert combustion.wiebe_rate(0.999 * xe * dth, 0.0, dth, a, m) > 0.0
+
+
+def test_sincos_shifted_matches_libm():
+    """The integrator's angle addition (RK stages, sub-step to sub-step) against sin and cos."""
+    from plant_sim.core import sincos_shifted
+
+    rng = np.random.default_rng(1)
+    for a in np.concatenate([rng.uniform(-10.0, 2000.0, 300), [0.0, -4.71238898, 1e4]]):
+        for d in (0.0, 1e-9, 0.0174, -0.0174, 0.0999, -0.1, 0.35, -2.0, 7.0):
+            s, c = sincos_shifted(a, math.sin(a), math.cos(a), a + d)
+            tol = 2e-15 * (1 + int(abs(d) * 10.0))  # about an ulp per piece of <= 0.1 rad
+            assert s == pytest.approx(math.sin(a + d), abs=tol)
+            assert c == pytest.approx(math.cos(a + d), abs=tol)
