@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -149,7 +149,6 @@ class TrueState:
     substeps_last_period: int
 
 
-_SENSOR_FIELDS = tuple(f.name for f in fields(SensorReadings))
 _object_setattr = object.__setattr__  # bypasses the frozen dataclass's __setattr__ (used on a fresh instance only)
 
 
