@@ -466,8 +466,8 @@ def rhs_sc(
 ) -> None:
     """:func:`rhs` with ``s0, c0`` = sin and cos of the crank angle ``x[X_THETA]`` given.
 
-    The integrator evaluates the trig functions once per sub-step and passes those of
-    the stage angles from :func:`sincos_shifted`.
+    The integrator takes sin and cos directly once per control period and passes those of
+    the sub-steps and RK stages from :func:`sincos_shifted` (see :func:`_rhs_at`).
     """
     ncyl = offs.shape[0]
     theta = x[X_THETA]
