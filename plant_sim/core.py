@@ -15,6 +15,11 @@ modes); discrete modes change only between RK4 sub-steps in
 
 Sub-step size: each control period is split into equal RK4 steps no larger than
 ``integrator.max_step_deg`` of crank angle and ``integrator.max_step_s``.
+
+The Plant calls :func:`advance_packed` once per control period on one work array
+(state, inputs, modes, outputs, sensor slots, noise block, stage vectors; see
+:func:`work_layout`) and one packed parameter array (:class:`CoreArrays`), so the
+call has four arguments and allocates nothing.
 """
 
 from __future__ import annotations
@@ -25,12 +30,13 @@ import numpy as np
 from numba import njit
 
 from plant_sim.combustion import (
-    double_wiebe_rate,
     ignition_delay_ms,
     mean_piston_speed,
     pressure_rate,
     wall_area,
     watson_premixed_fraction,
+    wiebe_burnout,
+    wiebe_rate,
     woschni_coefficient,
     woschni_gas_velocity,
 )
@@ -73,6 +79,7 @@ from plant_sim.params import PlantParams
 
 TWO_PI = 2.0 * math.pi
 FOUR_PI = 4.0 * math.pi
+INV_FOUR_PI = 1.0 / FOUR_PI  # the cycle count of an angle by multiplication (a division per test otherwise)
 DEG = math.pi / 180.0
 
 # ----------------------------------------------------------------------------- state layout
@@ -170,7 +177,8 @@ _PNAMES = (
     "QBAT RBAT RSOC RTC SOCMIN "
     "THC THFRAC THUA THRAD THOPEN THBAND "
     "TOOTHN TOOTHMISS TOOTH0 "
-    "PAMB HDEG HMAX MESHDELAY ISOL LOCKTOL RCHG METHOD"
+    "PAMB HDEG HMAX MESHDELAY ISOL LOCKTOL RCHG METHOD "
+    "WOSK NOCV NEFF SPDTO WENDP WENDD VIVC VEVO"
 ).split()
 N_P = len(_PNAMES)
 # index constants in _PNAMES order (checked below)
@@ -186,7 +194,12 @@ P_J1, P_JS, P_JESS, P_J2, P_RG, P_R1, P_R2, P_KB, P_CB, P_NCYL = range(10)
 (P_THC, P_THFRAC, P_THUA, P_THRAD, P_THOPEN, P_THBAND) = range(80, 86)
 (P_TOOTHN, P_TOOTHMISS, P_TOOTH0) = range(86, 89)
 (P_PAMB, P_HDEG, P_HMAX, P_MESHDELAY, P_ISOL, P_LOCKTOL, P_RCHG, P_METHOD) = range(89, 97)
-assert N_P == 97
+P_WOSK = 97  # derived: the constant 129.8 D^-0.2 of eq. (33), not recomputed per evaluation
+P_NOCV, P_NEFF = 98, 99  # lengths of the OCV and alternator-efficiency maps in the packed array
+P_SPDTO = 100  # sensors.speed_timeout_s
+P_WENDP, P_WENDD = 101, 102  # derived: crank angle after its start beyond which a Wiebe phase has burnt out
+P_VIVC, P_VEVO = 103, 104  # derived: cylinder volume at IVC and at EVO, eq. (13)
+assert N_P == 105
 for _i, _n in enumerate(_PNAMES):
     assert globals()["P_" + _n] == _i, _n
 
@@ -296,30 +309,77 @@ class CoreArrays:
             "LOCKTOL": g.lock_speed_tolerance_rad_s,
             "RCHG": bat.charge_acceptance_factor,
             "METHOD": {"rk4": 4, "rk3": 3, "rk2": 2}[params.integrator.method],
+            "WOSK": 129.8 * e.bore_m ** (-0.2),  # eq. (33), as in combustion.woschni_coefficient
+            "NOCV": len(bat.ocv_soc),
+            "NEFF": len(a.efficiency_speed_rpm),
+            "SPDTO": sen.speed_timeout_s,
+            # 1.0001 x the burn-out position: wiebe_rate is exactly 0 beyond (rhs skips its exp and log)
+            "WENDP": 1.0001 * wiebe_burnout(c.wiebe_a_premixed, c.wiebe_m_premixed) * c.wiebe_duration_premixed_deg * DEG,
+            "WENDD": 1.0001 * wiebe_burnout(c.wiebe_a_diffusion, c.wiebe_m_diffusion) * c.wiebe_duration_diffusion_deg * DEG,
         }
-        p = np.zeros(N_P)
-        for i, name in enumerate(_PNAMES):
-            p[i] = float(v[name])
-        self.p = p
         # phase offset of each cylinder (by cylinder number) behind cylinder 1
         offs = np.zeros(e.cylinders)
         for k, cyl in enumerate(e.firing_order):
             offs[cyl - 1] = k * e.firing_interval_deg * DEG
-        self.offsets = offs
-        self.ocv_soc = np.asarray(bat.ocv_soc, dtype=np.float64)
-        self.ocv_V = np.asarray(bat.ocv_V, dtype=np.float64)
-        self.eff_n = np.asarray(a.efficiency_speed_rpm, dtype=np.float64)
-        self.eff = np.asarray(a.efficiency, dtype=np.float64)
+        # one packed array [p | offsets | OCV map | efficiency map] (see unpack_params): the
+        # per-period compiled call then takes 4 arguments instead of 14 (numba's dispatch
+        # costs ~50 ns per array argument); the attributes below are views into it
+        packed = np.concatenate(
+            [np.zeros(N_P), offs, np.asarray(bat.ocv_soc, dtype=np.float64), np.asarray(bat.ocv_V, dtype=np.float64),
+             np.asarray(a.efficiency_speed_rpm, dtype=np.float64), np.asarray(a.efficiency, dtype=np.float64)]
+        )
+        v["VIVC"] = v["VEVO"] = 0.0
+        for i, name in enumerate(_PNAMES):
+            packed[i] = float(v[name])
+        lam = e.rod_length_m / e.crank_radius_m
+        packed[P_VIVC] = cylinder_volume(packed[P_IVC], packed[P_VCL], packed[P_CCOM], lam)
+        packed[P_VEVO] = cylinder_volume(packed[P_EVO], packed[P_VCL], packed[P_CCOM], lam)
+        self.packed = packed
+        self.p, self.offsets, self.ocv_soc, self.ocv_V, self.eff_n, self.eff = unpack_params(packed, e.cylinders)
+
+
+# ----------------------------------------------------------------------------- packed work array
+# Plant keeps its state in one float64 work array: x | u | aux | out | sensor values | noise index
+# | noise block | integrator scratch (see work_layout); x, u, aux and out are views into it.
+N_SENS = 11  # sensor_vector_into: the 9 sensor values, t [s], pinion engaged (1.0 / 0.0)
+NOISE_ROWS = 512  # noise drawn in blocks of 512 periods
+N_NOISE = 7
 
 
 @njit(cache=True, error_model="numpy")
+def unpack_params(packed: np.ndarray, ncyl: int) -> tuple:
+    """Views (p, offsets, ocv_soc, ocv_V, eff_n, eff) of the packed parameter array of CoreArrays."""
+    n_ocv = int(packed[P_NOCV])
+    n_eff = int(packed[P_NEFF])
+    i0 = N_P + ncyl
+    i1 = i0 + n_ocv
+    i2 = i1 + n_ocv
+    i3 = i2 + n_eff
+    return packed[:N_P], packed[N_P:i0], packed[i0:i1], packed[i1:i2], packed[i2:i3], packed[i3 : i3 + n_eff]
+
+
+@njit(cache=True, error_model="numpy")
+def work_layout(ncyl: int) -> tuple:
+    """Offsets (u, aux, out, sensors, noise index, noise block, scratch, total size) in the work array; x at 0."""
+    nx = N_FIXED + ncyl
+    o_u = nx
+    o_aux = o_u + N_U
+    o_out = o_aux + N_AUX
+    o_sens = o_out + N_OUT
+    o_ni = o_sens + N_SENS
+    o_noise = o_ni + 1
+    o_scr = o_noise + NOISE_ROWS * N_NOISE
+    return o_u, o_aux, o_out, o_sens, o_ni, o_noise, o_scr, o_scr + 6 * nx + 3
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
 def cycle_position(theta: float, offset: float) -> float:
     """A cylinder's position in its own 720 deg cycle, in [-2 pi, 2 pi), 0 = its firing TDC."""
     y = theta - offset + TWO_PI
-    return y - FOUR_PI * math.floor(y / FOUR_PI) - TWO_PI
+    return y - FOUR_PI * math.floor(y * INV_FOUR_PI) - TWO_PI
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def friction_coefficients(temp_C: float, p: np.ndarray) -> tuple[float, float, float]:
     """kfr1..kfr3 from eq. (18) at the coolant temperature."""
     k1 = max(friction_coefficient(p[P_AFR1], p[P_BFR1], temp_C), p[P_KMIN])
@@ -347,6 +407,68 @@ def rhs(
 
     Pure in (x, u, p, modes): the modes (``aux``, ``cyl``) are only read.
     """
+    theta = x[X_THETA]
+    rhs_sc(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, dx, out, math.sin(theta), math.cos(theta))
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def sincos_shifted(a: float, s_a: float, c_a: float, b: float) -> tuple[float, float]:
+    """sin b and cos b from s_a = sin a, c_a = cos a for b near a (the RK stages of one sub-step).
+
+    Angle addition with the series of sin and cos of the shift d = b - a (exact in
+    floating point for a, b of the same sign and size); truncation below 1e-18 for
+    |d| <= 0.1 rad, a larger shift is applied in pieces of at most 0.1 rad (about one
+    ulp each). No libm call: LLVM treats sin/cos as pure and hoisted a direct fallback
+    call out of its branch into every evaluation.
+    """
+    d = b - a
+    if abs(d) > 0.1:
+        return _sincos_shifted_pieces(s_a, c_a, d)
+    sd, cd = _sincos_series(d)
+    return s_a * cd + c_a * sd, c_a * cd - s_a * sd
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _sincos_series(d: float) -> tuple[float, float]:
+    """sin d and cos d by their series, for |d| <= 0.1 rad (truncation below 1e-18)."""
+    d2 = d * d
+    sd = d * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0) * (1.0 - d2 * (1.0 / 72.0)))))
+    cd = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0) * (1.0 - d2 * (1.0 / 56.0) * (1.0 - d2 * (1.0 / 90.0)))))
+    return sd, cd
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _sincos_shifted_pieces(s: float, c: float, d: float) -> tuple[float, float]:
+    """:func:`sincos_shifted` for |d| > 0.1: the shift in m equal pieces of at most 0.1 rad."""
+    m = int(abs(d) * 10.0) + 1
+    sd, cd = _sincos_series(d / m)
+    for _ in range(m):
+        s, c = s * cd + c * sd, c * cd - s * sd
+    return s, c
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def rhs_sc(
+    x: np.ndarray,
+    u: np.ndarray,
+    p: np.ndarray,
+    offs: np.ndarray,
+    ocv_x: np.ndarray,
+    ocv_y: np.ndarray,
+    eff_x: np.ndarray,
+    eff_y: np.ndarray,
+    aux: np.ndarray,
+    cyl: np.ndarray,
+    dx: np.ndarray,
+    out: np.ndarray,
+    s0: float,
+    c0: float,
+) -> None:
+    """:func:`rhs` with ``s0, c0`` = sin and cos of the crank angle ``x[X_THETA]`` given.
+
+    The integrator takes sin and cos directly once per control period and passes those of
+    the sub-steps and RK stages from :func:`sincos_shifted` (see :func:`_rhs_at`).
+    """
     ncyl = offs.shape[0]
     theta = x[X_THETA]
     w = x[X_OMEGA]
@@ -369,22 +491,29 @@ def rhs(
     q_in_total = 0.0
     mrec = p[P_MREC]
     vd = vcl * (ccom - 1.0)
-    woschni_k = 129.8 * p[P_BORE] ** (-0.2)
+    woschni_k = p[P_WOSK]  # 129.8 D^-0.2 of eq. (33), precomputed (a pow per evaluation otherwise)
     pi_bore = math.pi * p[P_BORE]
     hl = p[P_HL] > 0.5
-    s0 = math.sin(theta)
-    c0 = math.cos(theta)
+    sn2_prev = -1.0
+    sq = 1.0
+    isq = 1.0
+    iqsq = 1.0
     for c in range(ncyl):
         # fused crank-slider kinematics (the same formulas as plant_sim.engine): sin/cos of the
         # cylinder's angle from those of cylinder 1 and the constant phase offset
         sn = s0 * cyl[c, C_COFF] - c0 * cyl[c, C_SOFF]
         cs = c0 * cyl[c, C_COFF] + s0 * cyl[c, C_SOFF]
-        q = lam * lam - sn * sn
-        sq = math.sqrt(q)
+        sn2 = sn * sn
+        if sn2 != sn2_prev:  # cylinders 180 deg apart share sin^2: one root and reciprocals for both
+            q = lam * lam - sn2
+            sq = math.sqrt(q)
+            isq = 1.0 / sq
+            iqsq = isq / q
+            sn2_prev = sn2
         s2 = 2.0 * sn * cs
-        lev = sn + s2 / (2.0 * sq)  # lever of eq. (11), (14)
+        lev = sn + 0.5 * s2 * isq  # lever of eq. (11), (14)
         dxdth = r * lev  # dx_pis/dtheta, from eq. (16)
-        d2x = r * (cs + (cs * cs - sn * sn) / sq + s2 * sn * cs / (2.0 * q * sq))
+        d2x = r * (cs + (cs * cs - sn2) * isq + 0.5 * s2 * sn * cs * iqsq)
         j_rec += mrec * dxdth * dxdth  # eq. (15): the theta-ddot part of the inertia force
         rec_w2 += mrec * dxdth * d2x * w * w  # eq. (15): the theta-dot^2 part
         if cyl[c, C_CLOSED] > 0.5:
@@ -398,18 +527,13 @@ def rhs(
             dq = 0.0
             if cyl[c, C_BURN] > 0.5:
                 ph = cycle_position(theta, offs[c])
-                xb = double_wiebe_rate(  # eq. (29)
-                    ph,
-                    cyl[c, C_KP],
-                    cyl[c, C_TH0P],
-                    p[P_WDP],
-                    p[P_WAP],
-                    p[P_WMP],
-                    cyl[c, C_TH0D],
-                    p[P_WDD],
-                    p[P_WAD],
-                    p[P_WMD],
-                )
+                # eq. (29), the double Wiebe of combustion.double_wiebe_rate: kp x premixed +
+                # (1 - kp) x diffusion rate, a phase skipped once burnt out (its rate is 0 there)
+                xb = 0.0
+                if ph < cyl[c, C_TH0P] + p[P_WENDP]:
+                    xb += cyl[c, C_KP] * wiebe_rate(ph, cyl[c, C_TH0P], p[P_WDP], p[P_WAP], p[P_WMP])
+                if ph < cyl[c, C_TH0D] + p[P_WENDD]:
+                    xb += (1.0 - cyl[c, C_KP]) * wiebe_rate(ph, cyl[c, C_TH0D], p[P_WDD], p[P_WAD], p[P_WMD])
                 qin = cyl[c, C_MF] * p[P_LHV] * p[P_ETAC] * xb * w  # eq. (28), per second
                 dq += qin
                 q_in_total += qin
@@ -599,11 +723,21 @@ def rhs(
     out[O_OCV] = ocv
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def close_cylinder(c: int, ph: float, x: np.ndarray, u: np.ndarray, p: np.ndarray, cyl: np.ndarray, at_angle: float) -> None:
     """Valves close at cycle position ``at_angle`` with the intake charge; compress it to ``ph``."""
+    v_ref = cylinder_volume(at_angle, p[P_VCL], p[P_CCOM], p[P_LROD] / p[P_RCR])
+    _close_cylinder_v(c, ph, x, u, p, cyl, v_ref)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _close_cylinder_v(c: int, ph: float, x: np.ndarray, u: np.ndarray, p: np.ndarray, cyl: np.ndarray, v_ref: float) -> None:
+    """:func:`close_cylinder` with the volume at closing given (handle_events: the constants P_VIVC, P_VEVO).
+
+    (With the volume computed inside, LLVM hoisted that loop-invariant, side-effect-free
+    sin/cos out of the event branches into every call of handle_events.)
+    """
     lam = p[P_LROD] / p[P_RCR]
-    v_ref = cylinder_volume(at_angle, p[P_VCL], p[P_CCOM], lam)
     t_ref = u[U_T_AMB] + 273.15 + p[P_TRISE]
     p_ref = p[P_PAMB]
     cyl[c, C_CLOSED] = 1.0
@@ -617,7 +751,7 @@ def close_cylinder(c: int, ph: float, x: np.ndarray, u: np.ndarray, p: np.ndarra
     x[X_P0 + c] = polytropic_pressure(p_ref, v_ref, v, p[P_GAMMA])  # eq. (12), rest of the sub-step
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def open_cylinder(c: int, x: np.ndarray, p: np.ndarray, cyl: np.ndarray) -> None:
     """Exhaust valve opens: cylinder at ambient pressure until the next IVC."""
     cyl[c, C_CLOSED] = 0.0
@@ -626,16 +760,30 @@ def open_cylinder(c: int, x: np.ndarray, p: np.ndarray, cyl: np.ndarray) -> None
     x[X_P0 + c] = p[P_PAMB]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _crossed(th_old: float, th_new: float, ref: float) -> int:
     """+1 if the angle ref (mod 4 pi) was passed forwards, -1 backwards, 0 if not."""
-    k_old = math.floor((th_old - ref) / FOUR_PI)
-    k_new = math.floor((th_new - ref) / FOUR_PI)
+    k_old = math.floor((th_old - ref) * INV_FOUR_PI)
+    k_new = math.floor((th_new - ref) * INV_FOUR_PI)
     if k_new > k_old:
         return 1
     if k_new < k_old:
         return -1
     return 0
+
+
+@njit(cache=True, error_model="numpy")
+def _snap_unit(v: float) -> float:
+    """sin/cos of a phase offset, rounding-level residues snapped to 0 and +-1 (sin(pi) = 1.2e-16).
+
+    Cylinders 180 deg apart then have bit-identical sin^2 of their angle, and :func:`rhs_sc`
+    computes the square root of the crank-slider kinematics once for them.
+    """
+    if abs(v) < 1e-12:
+        return 0.0
+    if abs(abs(v) - 1.0) < 1e-12:
+        return math.copysign(1.0, v)
+    return v
 
 
 @njit(cache=True, error_model="numpy")
@@ -648,8 +796,8 @@ def init_cylinders(x: np.ndarray, u: np.ndarray, p: np.ndarray, offs: np.ndarray
     lam = p[P_LROD] / p[P_RCR]
     for c in range(offs.shape[0]):
         ph = cycle_position(x[X_THETA], offs[c])
-        cyl[c, C_SOFF] = math.sin(offs[c])
-        cyl[c, C_COFF] = math.cos(offs[c])
+        cyl[c, C_SOFF] = _snap_unit(math.sin(offs[c]))
+        cyl[c, C_COFF] = _snap_unit(math.cos(offs[c]))
         cyl[c, C_PMAX_LAST] = p[P_PAMB]
         if p[P_IVC] <= ph <= p[P_EVO]:
             if running:
@@ -664,7 +812,7 @@ def init_cylinders(x: np.ndarray, u: np.ndarray, p: np.ndarray, offs: np.ndarray
     _ = lam
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def handle_events(
     x_old: np.ndarray,
     x: np.ndarray,
@@ -697,10 +845,10 @@ def handle_events(
             open_cylinder(c, x, p, cyl)
             changed = True
         if s_ivc == 1:
-            close_cylinder(c, ph, x, u, p, cyl, ivc)
+            _close_cylinder_v(c, ph, x, u, p, cyl, p[P_VIVC])
             changed = True
         elif s_evo == -1:  # rocked back through EVO: trapped at ambient there
-            close_cylinder(c, ph, x, u, p, cyl, evo)
+            _close_cylinder_v(c, ph, x, u, p, cyl, p[P_VEVO])
             changed = True
         # start of injection: latch fuel, ignition delay (31) and premixed fraction (30)
         if _crossed(th0, th1, off + soi) == 1 and cyl[c, C_CLOSED] > 0.5 and u[U_INJ] > 0.5 and u[U_FUEL] > 0.0:
@@ -803,7 +951,7 @@ def handle_events(
     return changed
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _recip_inertia(theta: float, p: np.ndarray, offs: np.ndarray) -> float:
     j = 0.0
     for c in range(offs.shape[0]):
@@ -813,7 +961,7 @@ def _recip_inertia(theta: float, p: np.ndarray, offs: np.ndarray) -> float:
     return j
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _check_breakaway(x: np.ndarray, aux: np.ndarray, out: np.ndarray) -> bool:
     if aux[A_STUCK] > 0.5 and abs(out[O_TAU_DRIVE]) > out[O_TAU_STATIC]:
         aux[A_STUCK] = 0.0
@@ -821,7 +969,7 @@ def _check_breakaway(x: np.ndarray, aux: np.ndarray, out: np.ndarray) -> bool:
     return False
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _angle_event_fraction(th0: float, th1: float, p: np.ndarray, offs: np.ndarray, inj: bool) -> float:
     """Fraction of the sub-step th0 -> th1 at which the first EVO or SOI is crossed (2.0: none)."""
     if th1 == th0:
@@ -840,7 +988,7 @@ def _angle_event_fraction(th0: float, th1: float, p: np.ndarray, offs: np.ndarra
             if _crossed(th0, th1, ref) != 0:
                 # the crossed angle ref + 4 pi k nearest inside [th0, th1]
                 lo = min(th0, th1)
-                kk = math.ceil((lo - ref) / FOUR_PI)
+                kk = math.ceil((lo - ref) * INV_FOUR_PI)
                 th_e = ref + kk * FOUR_PI
                 f = (th_e - th0) / (th1 - th0)
                 if 0.0 <= f < best:
@@ -848,7 +996,47 @@ def _angle_event_fraction(th0: float, th1: float, p: np.ndarray, offs: np.ndarra
     return best
 
 
-@njit(cache=True, error_model="numpy")
+SC_ANCHOR = 64  # sub-steps between direct evaluations of sin and cos of the crank angle
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _anchor_sincos(theta: float, sc: np.ndarray) -> None:
+    """sin, cos and the angle into ``sc`` (see :func:`_rhs_at`)."""
+    sc[0] = math.sin(theta)
+    sc[1] = math.cos(theta)
+    sc[2] = theta
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _rhs_at(
+    x: np.ndarray,
+    u: np.ndarray,
+    p: np.ndarray,
+    offs: np.ndarray,
+    ocv_x: np.ndarray,
+    ocv_y: np.ndarray,
+    eff_x: np.ndarray,
+    eff_y: np.ndarray,
+    aux: np.ndarray,
+    cyl: np.ndarray,
+    dx: np.ndarray,
+    out: np.ndarray,
+    sc: np.ndarray,
+) -> None:
+    """:func:`rhs` at a sub-step start, keeping sin and cos of its crank angle in ``sc`` for the stages.
+
+    ``sc`` = (sin, cos, angle) of the previous start: the new ones follow by
+    :func:`sincos_shifted` (the sub-step is small); :func:`_advance` sets them directly
+    once per control period and every SC_ANCHOR sub-steps, so rounding cannot accumulate.
+    """
+    theta = x[X_THETA]
+    if sc[2] != theta:
+        sc[0], sc[1] = sincos_shifted(sc[2], sc[0], sc[1], theta)
+        sc[2] = theta
+    rhs_sc(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, dx, out, sc[0], sc[1])
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _rk_step(
     x: np.ndarray,
     u: np.ndarray,
@@ -868,34 +1056,48 @@ def _rk_step(
     k3: np.ndarray,
     k4: np.ndarray,
     xt: np.ndarray,
+    sc: np.ndarray,
 ) -> None:
-    """One explicit Runge-Kutta step of size h from x with k1 = f(x) given (in place)."""
+    """One explicit Runge-Kutta step of size h from x with k1 = f(x) given (in place).
+
+    ``sc`` holds sin and cos of ``x[X_THETA]`` (from :func:`_rhs_at`); the stages get theirs
+    from :func:`sincos_shifted`.
+    """
     n = x.shape[0]
+    a = x[X_THETA]
+    s_a = sc[0]
+    c_a = sc[1]
     if order == 4:  # classical RK4
         for i in range(n):
             xt[i] = x[i] + 0.5 * h * k1[i]
-        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out)
+        s_t, c_t = sincos_shifted(a, s_a, c_a, xt[X_THETA])
+        rhs_sc(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out, s_t, c_t)
         for i in range(n):
             xt[i] = x[i] + 0.5 * h * k2[i]
-        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k3, out)
+        s_t, c_t = sincos_shifted(a, s_a, c_a, xt[X_THETA])
+        rhs_sc(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k3, out, s_t, c_t)
         for i in range(n):
             xt[i] = x[i] + h * k3[i]
-        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k4, out)
+        s_t, c_t = sincos_shifted(a, s_a, c_a, xt[X_THETA])
+        rhs_sc(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k4, out, s_t, c_t)
         for i in range(n):
             x[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     elif order == 3:  # Kutta's third order
         for i in range(n):
             xt[i] = x[i] + 0.5 * h * k1[i]
-        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out)
+        s_t, c_t = sincos_shifted(a, s_a, c_a, xt[X_THETA])
+        rhs_sc(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out, s_t, c_t)
         for i in range(n):
             xt[i] = x[i] - h * k1[i] + 2.0 * h * k2[i]
-        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k3, out)
+        s_t, c_t = sincos_shifted(a, s_a, c_a, xt[X_THETA])
+        rhs_sc(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k3, out, s_t, c_t)
         for i in range(n):
             x[i] = x[i] + h / 6.0 * (k1[i] + 4.0 * k2[i] + k3[i])
     else:  # Heun
         for i in range(n):
             xt[i] = x[i] + h * k1[i]
-        rhs(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out)
+        s_t, c_t = sincos_shifted(a, s_a, c_a, xt[X_THETA])
+        rhs_sc(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out, s_t, c_t)
         for i in range(n):
             x[i] = x[i] + 0.5 * h * (k1[i] + k2[i])
 
@@ -916,15 +1118,37 @@ def advance(
     dt: float,
 ) -> None:
     """Advance the crank-angle model by ``dt`` with equal explicit Runge-Kutta sub-steps (in place)."""
+    _advance(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, dt, np.empty(6 * x.shape[0] + 3))
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _advance(
+    x: np.ndarray,
+    u: np.ndarray,
+    p: np.ndarray,
+    offs: np.ndarray,
+    ocv_x: np.ndarray,
+    ocv_y: np.ndarray,
+    eff_x: np.ndarray,
+    eff_y: np.ndarray,
+    aux: np.ndarray,
+    cyl: np.ndarray,
+    out: np.ndarray,
+    dt: float,
+    scratch: np.ndarray,
+) -> None:
+    """:func:`advance` with the stage vectors in ``scratch`` (length 6 n + 3; no allocation per period)."""
     n = x.shape[0]
-    k1 = np.empty(n)
-    k2 = np.empty(n)
-    k3 = np.empty(n)
-    k4 = np.empty(n)
-    xt = np.empty(n)
-    x_old = np.empty(n)
+    k1 = scratch[:n]
+    k2 = scratch[n : 2 * n]
+    k3 = scratch[2 * n : 3 * n]
+    k4 = scratch[3 * n : 4 * n]
+    xt = scratch[4 * n : 5 * n]
+    x_old = scratch[5 * n : 6 * n]
+    sc = scratch[6 * n : 6 * n + 3]  # sin, cos of the crank angle at the sub-step start, that angle
+    _anchor_sincos(x[X_THETA], sc)  # directly once per period (see _rhs_at)
     # sub-step count: angle limit at the fastest plausible speed of this period, and the time limit
-    rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+    _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
     w_est = abs(x[X_OMEGA]) + abs(k1[X_OMEGA]) * dt
     nsub = int(math.ceil(max(w_est * dt / p[P_HDEG], dt / p[P_HMAX]) - 1e-9))
     if nsub < 1:
@@ -934,39 +1158,44 @@ def advance(
     # of a sub-step (needed for the events) is the next k1, unless an event changed the modes,
     # so a sub-step costs (stages) evaluations: RK4 4, Kutta RK3 3, Heun RK2 2
     order = int(p[P_METHOD])
-    for _ in range(nsub):
-        if _check_breakaway(x, aux, out):
-            rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
-        for i in range(n):
-            x_old[i] = x[i]
-        _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h, order, k1, k2, k3, k4, xt)
-        # an angle event (EVO, SOI) inside the sub-step: redo it in two parts split at the
-        # event (its fraction from linear interpolation of the angle), so that the valve opens
-        # or the fuel is latched at the event angle, not up to one sub-step late
-        f = _angle_event_fraction(x_old[X_THETA], x[X_THETA], p, offs, u[U_INJ] > 0.5)
-        if f < 1.0 - 1e-6:
-            for i in range(n):
-                x[i] = x_old[i]
-            rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
-            h1 = max(f, 1e-6) * h
-            _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h1, order, k1, k2, k3, k4, xt)
-            aux[A_T] += h1
-            rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
-            handle_events(x_old, x, u, p, offs, aux, cyl, out, h1)
+    k = 0
+    while k < nsub:
+        if k > 0:  # long periods: sin and cos directly again every SC_ANCHOR sub-steps
+            _anchor_sincos(x[X_THETA], sc)
+        for _ in range(min(SC_ANCHOR, nsub - k)):
+            if _check_breakaway(x, aux, out):
+                _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
             for i in range(n):
                 x_old[i] = x[i]
-            rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
-            h2 = h - h1
-            _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h2, order, k1, k2, k3, k4, xt)
-            aux[A_T] += h2
-            rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
-            if handle_events(x_old, x, u, p, offs, aux, cyl, out, h2):
-                rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
-            continue
-        aux[A_T] += h
-        rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
-        if handle_events(x_old, x, u, p, offs, aux, cyl, out, h):
-            rhs(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out)
+            _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h, order, k1, k2, k3, k4, xt, sc)
+            # an angle event (EVO, SOI) inside the sub-step: redo it in two parts split at the
+            # event (its fraction from linear interpolation of the angle), so that the valve opens
+            # or the fuel is latched at the event angle, not up to one sub-step late
+            f = _angle_event_fraction(x_old[X_THETA], x[X_THETA], p, offs, u[U_INJ] > 0.5)
+            if f < 1.0 - 1e-6:
+                for i in range(n):
+                    x[i] = x_old[i]
+                _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
+                h1 = max(f, 1e-6) * h
+                _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h1, order, k1, k2, k3, k4, xt, sc)
+                aux[A_T] += h1
+                _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
+                handle_events(x_old, x, u, p, offs, aux, cyl, out, h1)
+                for i in range(n):
+                    x_old[i] = x[i]
+                _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
+                h2 = h - h1
+                _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h2, order, k1, k2, k3, k4, xt, sc)
+                aux[A_T] += h2
+                _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
+                if handle_events(x_old, x, u, p, offs, aux, cyl, out, h2):
+                    _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
+                continue
+            aux[A_T] += h
+            _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
+            if handle_events(x_old, x, u, p, offs, aux, cyl, out, h):
+                _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
+        k += SC_ANCHOR
     aux[A_NSUB] = nsub
 
 
@@ -982,7 +1211,16 @@ def sensor_vector(x: np.ndarray, aux: np.ndarray, out: np.ndarray, p: np.ndarray
     tooth period, bounded by the time since the last edge (so it decays when the
     engine stops) and 0 after ``timeout``.
     """
-    r = np.empty(9)
+    r = np.empty(N_SENS)
+    sensor_vector_into(x, aux, out, p, timeout, z, mean_mode, r)
+    return r[:9]
+
+
+@njit(cache=True, error_model="numpy")
+def sensor_vector_into(
+    x: np.ndarray, aux: np.ndarray, out: np.ndarray, p: np.ndarray, timeout: float, z: np.ndarray, mean_mode: bool, r: np.ndarray
+) -> None:
+    """:func:`sensor_vector` written into ``r`` (length N_SENS): the 9 values, then t [s] and pinion engaged."""
     rpm = 30.0 / math.pi
     t = aux[A_T]
     ntooth = int(p[P_TOOTHN])
@@ -1013,26 +1251,30 @@ def sensor_vector(x: np.ndarray, aux: np.ndarray, out: np.ndarray, p: np.ndarray
     r[6] = out[O_I_ALT] + z[5]
     r[7] = x[X_T_COOL] + z[6]
     r[8] = x[X_FUEL] * 1e3
-    return r
+    r[9] = t
+    r[10] = 1.0 if aux[A_PINION] == PINION_ENGAGED else 0.0
 
 
 @njit(cache=True, error_model="numpy")
-def advance_and_sense(
-    x: np.ndarray,
-    u: np.ndarray,
-    p: np.ndarray,
-    offs: np.ndarray,
-    ocv_x: np.ndarray,
-    ocv_y: np.ndarray,
-    eff_x: np.ndarray,
-    eff_y: np.ndarray,
-    aux: np.ndarray,
-    cyl: np.ndarray,
-    out: np.ndarray,
-    dt: float,
-    timeout: float,
-    z: np.ndarray,
-) -> np.ndarray:
-    """:func:`advance` then :func:`sensor_vector` in one compiled call (one dispatch per period)."""
-    advance(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, dt)
-    return sensor_vector(x, aux, out, p, timeout, z, False)
+def advance_packed(w: np.ndarray, packed: np.ndarray, cyl: np.ndarray, dt: float) -> None:
+    """One control period on the packed arrays (work array ``w``, see :func:`work_layout`).
+
+    :func:`advance`, then the sensors with the next row of the noise block (its index
+    in ``w`` is advanced here) into the sensor slots of ``w``: one compiled call of
+    four arguments per period, nothing allocated.
+    """
+    ncyl = cyl.shape[0]
+    nx = N_FIXED + ncyl
+    o_u, o_aux, o_out, o_sens, o_ni, o_noise, o_scr, o_end = work_layout(ncyl)
+    x = w[:nx]
+    u = w[o_u:o_aux]
+    aux = w[o_aux:o_out]
+    out = w[o_out:o_sens]
+    p, offs, ocv_x, ocv_y, eff_x, eff_y = unpack_params(packed, ncyl)
+    _advance(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, dt, w[o_scr:o_end])
+    i = int(w[o_ni])
+    if i >= NOISE_ROWS:  # the caller refills the block (numpy's seeded generator) before this
+        raise ValueError("noise block exhausted")
+    w[o_ni] = i + 1
+    z = w[o_noise + N_NOISE * i : o_noise + N_NOISE * (i + 1)]
+    sensor_vector_into(x, aux, out, p, p[P_SPDTO], z, False, w[o_sens:o_ni])
