@@ -413,32 +413,41 @@ class Plant:
 
     def true_state(self) -> TrueState:
         """The true plant state (no noise, no quantisation)."""
-        x, aux, out, cyl = self._x, self._aux, self._out, self._cyl
+        # Python floats in bulk (tolist) instead of ~25 numpy scalar reads, and the frozen
+        # dataclass built from one dict display as in _readings: 8 -> ~3 us, and the loops
+        # record it every period.
+        x, aux, out = self._x.tolist(), self._aux.tolist(), self._out.tolist()
         n = self.params.engine.cylinders
-        return TrueState(
-            t_s=float(aux[core.A_T]),
-            resolution=self._resolution,
-            engine_speed_rpm=float(x[core.X_OMEGA] * RPM),
-            crank_angle_deg=float(math.degrees(x[core.X_THETA])),
-            cylinder_pressure_Pa=tuple(float(v) for v in x[core.X_P0 : core.X_P0 + n]),
-            peak_pressure_last_cycle_Pa=tuple(float(v) for v in cyl[:, core.C_PMAX_LAST]),
-            soc=float(x[core.X_SOC]),
-            battery_voltage_V=float(out[core.O_V_BAT]),
-            battery_current_A=float(out[core.O_I_BAT]),
-            starter_speed_rpm=float(x[core.X_OMEGA_S] * RPM),
-            starter_current_A=float(out[core.O_I_START]),
-            starter_torque_Nm=float(out[core.O_TAU_S]),
-            pinion_engaged=bool(aux[core.A_PINION] == PINION_ENGAGED),
-            clutch_locked=bool(aux[core.A_LOCKED] > 0.5),
-            engine_stuck=bool(aux[core.A_STUCK] > 0.5),
-            alternator_speed_rpm=float(x[core.X_OMEGA_ALT] * RPM),
-            alternator_current_A=float(out[core.O_I_ALT]),
-            alternator_torque_Nm=float(out[core.O_TAU_ALT]),
-            belt_stretch_m=float(x[core.X_BELT]),
-            indicated_torque_Nm=float(out[core.O_TAU_IND]),
-            friction_torque_Nm=float(out[core.O_TAU_FR]),
-            coolant_temp_C=float(x[core.X_T_COOL]),
-            fuel_used_g=float(x[core.X_FUEL] * 1e3),
-            starter_energy_J=float(x[core.X_E_START]),
-            substeps_last_period=int(aux[core.A_NSUB]),
+        r = object.__new__(TrueState)
+        _object_setattr(
+            r,
+            "__dict__",
+            {
+                "t_s": aux[core.A_T],
+                "resolution": self._resolution,
+                "engine_speed_rpm": x[core.X_OMEGA] * RPM,
+                "crank_angle_deg": math.degrees(x[core.X_THETA]),
+                "cylinder_pressure_Pa": tuple(x[core.X_P0 : core.X_P0 + n]),
+                "peak_pressure_last_cycle_Pa": tuple(self._cyl[:, core.C_PMAX_LAST].tolist()),
+                "soc": x[core.X_SOC],
+                "battery_voltage_V": out[core.O_V_BAT],
+                "battery_current_A": out[core.O_I_BAT],
+                "starter_speed_rpm": x[core.X_OMEGA_S] * RPM,
+                "starter_current_A": out[core.O_I_START],
+                "starter_torque_Nm": out[core.O_TAU_S],
+                "pinion_engaged": aux[core.A_PINION] == PINION_ENGAGED,
+                "clutch_locked": aux[core.A_LOCKED] > 0.5,
+                "engine_stuck": aux[core.A_STUCK] > 0.5,
+                "alternator_speed_rpm": x[core.X_OMEGA_ALT] * RPM,
+                "alternator_current_A": out[core.O_I_ALT],
+                "alternator_torque_Nm": out[core.O_TAU_ALT],
+                "belt_stretch_m": x[core.X_BELT],
+                "indicated_torque_Nm": out[core.O_TAU_IND],
+                "friction_torque_Nm": out[core.O_TAU_FR],
+                "coolant_temp_C": x[core.X_T_COOL],
+                "fuel_used_g": x[core.X_FUEL] * 1e3,
+                "starter_energy_J": x[core.X_E_START],
+                "substeps_last_period": int(aux[core.A_NSUB]),
+            },
         )
+        return r
