@@ -692,6 +692,7 @@ class StartManager:
         self.pid = InjectionPid(params.pid, params.fuel_map)
         self._cycle_means = _cycle_mean_terms(params)
         self._hold_cache: tuple[float, tuple[float, float, float]] | None = None
+        self._inertia_per_rg = params.crank_inertia_kgm2(pinion_engaged=True) / params.driveline.ring_gear_ratio  # eq. (42) J / RG
         self._pulse_min_Nm, self._pulse_max_Nm = _pulse_range(params, self._cycle_means)
         self.phase: Phase = "idle"
         self.reason = ""
@@ -905,21 +906,21 @@ class StartManager:
         self.telemetry = StartTelemetry(t, self.phase, fuel_mg=fuel)
         return EngineCommand(solenoid, "battery", 0.0, inject, fuel)
 
-    def _track_cylinders(self, theta: float, meas: EngineMeasurement, dt: float) -> list[float] | None:
-        """Cylinder pressures for the inverse model, with the first cycle of a start from rest.
+    def _track_cylinders(self, theta: float, meas: EngineMeasurement, dt: float) -> None:
+        """Move the first-cycle-from-rest tracker to ``theta`` (its pressures are read at the
+        feed-forward angle by the caller).
 
         Before sync the angle travelled is integrated from the bus speed; at
         sync the rest angle is that much behind the first synced angle.
         """
         if not math.isfinite(theta):
             self._travel_deg += max(meas.engine_speed_rpm, 0.0) * 6.0 * dt
-            return None
+            return
         if not self._cyl_synced:
             self._cyl_synced = True
             if self._from_rest:
                 self.cylinders.start_from_rest((theta - self._travel_deg) % 720.0)
         self.cylinders.advance(theta)
-        return self.cylinders.pressures_Pa(theta) if self.cylinders.from_rest else None
 
     def _torque_limit(self, meas: EngineMeasurement, dt: float) -> float:
         """Starter torque limit from the motor rating and power, the current limit and the battery voltage.
@@ -1002,7 +1003,11 @@ class StartManager:
         if use_ff:
             # eq. (42) split into its cycle mean (friction, inertia, mean compression work)
             # and the compression pulse around it (zero without sync)
-            ff_mean = inverse_model(math.nan, w_est, a_des, self._temp_at_start, self.p, cycle_means=self._cycle_means).tau_S_Nm
+            if w_est >= 0.0:  # the exact quadratic of eq. (42)'s cycle mean (see _hold_coefficients)
+                c0, c1, c2 = self._hold_coefficients(self._temp_at_start)
+                ff_mean = c0 + (c1 + c2 * w_est) * w_est + self._inertia_per_rg * a_des
+            else:
+                ff_mean = inverse_model(math.nan, w_est, a_des, self._temp_at_start, self.p, cycle_means=self._cycle_means).tau_S_Nm
             if math.isfinite(theta_ff):
                 full = inverse_model(theta_ff, w_est, a_des, self._temp_at_start, self.p, cycle_means=self._cycle_means, pressures_Pa=pressures)
                 ff_pulse = full.tau_S_Nm - ff_mean

@@ -199,7 +199,12 @@ def _record(rec: list[tuple[float, ...]], pn: PlantNode, sup: SupervisorNode, pl
             op.hydraulic_demand_frac if op else 0.0,
             op.load_torque_Nm if op else 0.0,
             float(op.key) if op else 0.0,
-            float(_operator_active(op)) if op else 0.0,
+            float(
+                abs(op.joystick_left_x) > 0.1 or abs(op.joystick_left_y) > 0.1 or abs(op.joystick_right_x) > 0.1
+                or abs(op.joystick_right_y) > 0.1 or abs(op.travel_left) > 0.1 or abs(op.travel_right) > 0.1
+            )
+            if op
+            else 0.0,  # _operator_active(op), unrolled (this runs every period)
             max(ts.cylinder_pressure_Pa) / 1e5,
             float(ts.resolution == "mean"),
         )
