@@ -58,9 +58,13 @@ def test_ess_run_unknown_scenario_is_a_clear_error() -> None:
 
 
 def test_bench_closed_loop_and_scenario_print_json() -> None:
-    r = _ess("bench", "closed-loop", "--repeats", "1", "--duration-s", "0.5")
+    r = _ess("bench", "closed-loop", "--repeats", "1", "--duration-s", "0.5", "--breakdown")
     assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout)["real_time_factor"] > 0
+    out = json.loads(r.stdout)
+    assert out["real_time_factor"] > 0
+    parts = out["breakdown_us_per_period"]
+    assert all(v > 0 for v in parts.values()), parts  # every part was timed
+    assert sum(v for k, v in parts.items() if not k.startswith(" ") and k != "whole run with the timers") < parts["whole run with the timers"]
     r = _ess("bench", "scenario", "--scenario", "demo-short", "--duration-s", "20")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
