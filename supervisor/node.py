@@ -208,10 +208,6 @@ class SupervisorNode:
         return r
 
     # ------------------------------------------------------------------ tick
-    def _value(self, msg: str, sig: str, default: float) -> float:
-        v = self.monitor.value(msg, sig)
-        return default if v is None else float(v)
-
     def _invalid(self, now: float) -> bool:
         if not self._last_reject_t:
             return False
