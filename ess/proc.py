@@ -5,11 +5,15 @@ plant, node or decision logic."""
 from __future__ import annotations
 
 import gc
+import json
 import logging
 import math
 import os
 import signal
 import socket
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import can
@@ -91,6 +95,30 @@ def freeze_heap() -> int:
     n = gc.get_freeze_count()
     log.debug("froze %d objects out of the cyclic collector's reach", n)
     return n
+
+
+@contextmanager
+def frozen_heap() -> Iterator[None]:
+    """For an in-process loop: keep the objects alive before it out of the cyclic collector's walks during it.
+
+    numpy, scipy, numba and cantools leave ~10^5-10^6 objects after import; each full
+    (generation 2) collection the loop's allocations trigger walks them all - tens of ms,
+    measured as a fifth of a 4 s closed-loop start.  ``gc.freeze`` parks them for the loop
+    and ``gc.unfreeze`` hands them back after it, so nothing is leaked: garbage among them
+    is collected as usual afterwards.  (The bus processes freeze once for good:
+    :func:`freeze_heap`.)"""
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
+def write_json(path: str | Path, obj: Any) -> None:
+    """Write a process summary as JSON, creating the directory."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w") as fh:
+        json.dump(obj, fh)
 
 
 def rss_kB() -> int:

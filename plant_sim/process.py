@@ -29,12 +29,10 @@ Only this loop reads the clock; the node and the plant get simulated time.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 import random
 import signal
-import socket
 import sys
 import time
 from collections.abc import Callable
@@ -49,7 +47,7 @@ from ess.bus import add_bus_arguments, open_bus, settings_from_args
 from ess.config import load, param
 from ess.errors import UserError
 from ess.messages import Decoded, load_bus_config, load_codec
-from ess.proc import StopFlag, freeze_heap, percentiles_us, raise_receive_buffer, rss_kB, set_realtime_priority
+from ess.proc import StopFlag, freeze_heap, percentiles_us, raise_receive_buffer, rss_kB, set_realtime_priority, write_json
 from plant_sim.node import OperatorFrame, OperatorSource, PlantNode, idle_operator
 from plant_sim.params import load_plant_params
 from plant_sim.plant import ActuatorCommand, InitialConditions, Plant, PlantInputs
@@ -625,9 +623,7 @@ def main(args: argparse.Namespace) -> int:
         summary["rx_rejected"],
     )
     if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        with open(args.out, "w") as fh:
-            json.dump(summary, fh)
+        write_json(args.out, summary)
     return 0
 
 

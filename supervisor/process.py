@@ -28,9 +28,7 @@ are in the summary (``--summary FILE``) and the log.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
-import math
 import random
 import sys
 import time
@@ -41,7 +39,7 @@ from typing import Any
 import can
 
 from ess import paths
-from ess.proc import StopFlag, freeze_heap, percentiles_us, raise_receive_buffer, set_realtime_priority
+from ess.proc import StopFlag, freeze_heap, percentiles_us, raise_receive_buffer, set_realtime_priority, write_json
 from ess.bus import add_bus_arguments, open_bus, settings_from_args
 from ess.config import load, param
 from ess.errors import UserError
@@ -343,9 +341,7 @@ def main(args: argparse.Namespace) -> int:
         summary["rx_ignored"],
     )
     if args.summary:
-        Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
-        with open(args.summary, "w") as fh:
-            json.dump(summary, fh)
+        write_json(args.summary, summary)
     return 0
 
 

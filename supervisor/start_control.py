@@ -168,10 +168,6 @@ def _closed_pressure(e: object, th: float, p_ref: float, v_ref: float, th_ref: f
     return p_ref * (v_ref / v_tdc) ** nc * (v_tdc / v) ** ne
 
 
-def _cyl_geometry(p: ControllerParams) -> tuple[float, float, float, float]:
-    return _geometry(p)[:4]
-
-
 def _volume(theta: float, v_clear: float, c_com: float, lam: float) -> float:
     """eq. (13)."""
     s = math.sin(theta)
@@ -239,7 +235,7 @@ class MotoredCylinders:
     def start_from_rest(self, theta_rest_deg: float) -> None:
         """Cylinders leaked to ambient at engine angle ``theta_rest_deg``."""
         e = self.p.engine
-        _, _, v_clear, lam = _cyl_geometry(self.p)
+        _, _, v_clear, lam, _ = _geometry(self.p)
         for c, tdc in enumerate(e.cylinder_tdc_deg):
             th = _local_angle_rad(theta_rest_deg, tdc)
             if math.radians(e.ivc_deg) <= th <= math.radians(e.evo_deg):
@@ -270,7 +266,7 @@ class MotoredCylinders:
 
     def pressures_Pa(self, theta_deg: float) -> list[float]:
         e = self.p.engine
-        _, _, v_clear, lam = _cyl_geometry(self.p)
+        _, _, v_clear, lam, _ = _geometry(self.p)
         out = motored_pressures_Pa(theta_deg, self.p)
         for c, tdc in enumerate(e.cylinder_tdc_deg):
             ref = self._ref[c]
@@ -308,7 +304,7 @@ def _friction_coefficients(p: ControllerParams, temp_C: float) -> tuple[float, f
 
 def _cycle_mean_terms(p: ControllerParams) -> tuple[float, float]:
     """Cycle means of (indicated torque, sum of gauge pressures) for the "no sync" case."""
-    r, a_pis, _, lam = _cyl_geometry(p)
+    r, a_pis, _, lam, _ = _geometry(p)
     tind, psum = 0.0, 0.0
     n = 720
     for k in range(n):
@@ -370,7 +366,7 @@ def inverse_model(
         Cylinder pressures to use instead of the steady motored ones (e.g.
         :meth:`MotoredCylinders.pressures_Pa` in the first cycle from rest).
     """
-    r, a_pis, _, lam = _cyl_geometry(p)
+    r, a_pis, _, lam, _ = _geometry(p)
     kfr1, kfr2, kfr3 = _friction_coefficients(p, temp_C)
     if math.isfinite(theta_deg):
         tind, psum = 0.0, 0.0

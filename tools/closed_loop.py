@@ -11,12 +11,10 @@ This harness imports both sides; neither side imports the other.
 
 from __future__ import annotations
 
-import gc
 import logging
 import math
 import random
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,6 +23,7 @@ import can
 import numpy as np
 
 from ess.messages import MessageCodec, load_codec
+from ess.proc import frozen_heap
 from plant_sim.node import OperatorFrame, OperatorSource, PlantNode
 from plant_sim.params import PlantParams, load_plant_params
 from plant_sim.plant import InitialConditions, Plant
@@ -81,27 +80,15 @@ class LoopResult:
         }
 
 
-@contextmanager
-def frozen_heap() -> Iterator[None]:
-    """Keep the objects alive before the loop out of the cyclic collector's walks during it.
-
-    numpy, scipy, numba and cantools leave ~10^5-10^6 objects after import; each full
-    (generation 2) collection the loop's allocations trigger walks them all - tens of ms,
-    measured as a fifth of a 4 s closed-loop start.  ``gc.freeze`` parks them for the loop
-    and ``gc.unfreeze`` hands them back after it, so nothing is leaked: garbage among them
-    is collected as usual afterwards.  (The bus processes freeze once for good:
-    :func:`ess.proc.freeze_heap`.)"""
-    gc.freeze()
-    try:
-        yield
-    finally:
-        gc.unfreeze()
-
-
 def _operator_active(op: OperatorFrame, dead_band: float = 0.1) -> bool:
-    return any(
-        abs(x) > dead_band
-        for x in (op.joystick_left_x, op.joystick_left_y, op.joystick_right_x, op.joystick_right_y, op.travel_left, op.travel_right)
+    """Any joystick or travel lever beyond the dead band (written out: the recorder calls it every period)."""
+    return (
+        abs(op.joystick_left_x) > dead_band
+        or abs(op.joystick_left_y) > dead_band
+        or abs(op.joystick_right_x) > dead_band
+        or abs(op.joystick_right_y) > dead_band
+        or abs(op.travel_left) > dead_band
+        or abs(op.travel_right) > dead_band
     )
 
 
@@ -199,12 +186,7 @@ def _record(rec: list[tuple[float, ...]], pn: PlantNode, sup: SupervisorNode, pl
             op.hydraulic_demand_frac if op else 0.0,
             op.load_torque_Nm if op else 0.0,
             float(op.key) if op else 0.0,
-            float(
-                abs(op.joystick_left_x) > 0.1 or abs(op.joystick_left_y) > 0.1 or abs(op.joystick_right_x) > 0.1
-                or abs(op.joystick_right_y) > 0.1 or abs(op.travel_left) > 0.1 or abs(op.travel_right) > 0.1
-            )
-            if op
-            else 0.0,  # _operator_active(op), unrolled (this runs every period)
+            float(_operator_active(op)) if op else 0.0,
             max(ts.cylinder_pressure_Pa) / 1e5,
             float(ts.resolution == "mean"),
         )

@@ -28,13 +28,14 @@ import can
 import numpy as np
 
 from ess.messages import load_codec
+from ess.proc import frozen_heap
 from plant_sim.node import OperatorFrame, PlantNode
 from plant_sim.operator import OperatorState, Scenario, load_scenario, operator_at
 from plant_sim.params import load_plant_params
 from plant_sim.plant import InitialConditions, Plant
 from supervisor.ess_logic import EssState
 from supervisor.node import SupervisorNode
-from tools.closed_loop import _record, frozen_heap
+from tools.closed_loop import _record
 
 log = logging.getLogger(__name__)
 
