@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ess import frozen
 from plant_sim import core
 from plant_sim import meanvalue
 from plant_sim.drivetrain import PINION_ENGAGED
@@ -147,9 +148,6 @@ class TrueState:
     fuel_used_g: float
     starter_energy_J: float
     substeps_last_period: int
-
-
-_object_setattr = object.__setattr__  # bypasses the frozen dataclass's __setattr__ (used on a fresh instance only)
 
 
 class Plant:
@@ -389,10 +387,8 @@ class Plant:
         # dataclass built without its __init__ (13 object.__setattr__ calls cost ~2 us a period,
         # as much as the physics at cranking speed): its __dict__ set from one dict display;
         # same fields, same immutability
-        r = object.__new__(SensorReadings)
-        _object_setattr(
-            r,
-            "__dict__",
+        return frozen.build(
+            SensorReadings,
             {
                 "t_s": v[9],
                 "crank_angle_deg": v[0],
@@ -409,7 +405,6 @@ class Plant:
                 "watchdog_tripped": self._tripped,
             },
         )
-        return r
 
     def true_state(self) -> TrueState:
         """The true plant state (no noise, no quantisation)."""
@@ -418,10 +413,8 @@ class Plant:
         # record it every period.
         x, aux, out = self._x.tolist(), self._aux.tolist(), self._out.tolist()
         n = self.params.engine.cylinders
-        r = object.__new__(TrueState)
-        _object_setattr(
-            r,
-            "__dict__",
+        return frozen.build(
+            TrueState,
             {
                 "t_s": aux[core.A_T],
                 "resolution": self._resolution,
@@ -450,4 +443,3 @@ class Plant:
                 "substeps_last_period": int(aux[core.A_NSUB]),
             },
         )
-        return r

@@ -51,6 +51,7 @@ import math
 from collections import deque
 from dataclasses import dataclass, field, fields
 from enum import IntEnum, IntFlag
+from operator import attrgetter
 from typing import Literal
 
 from supervisor.ess_params import EssParams
@@ -210,15 +211,22 @@ _FLOAT_FIELDS: tuple[str, ...] = tuple(
 )
 
 
+_float_values = attrgetter(*_FLOAT_FIELDS)
+
+
 def _finite(inp: EssInputs) -> bool:
     """Every float input finite (``last_crank_min_voltage_V`` may be +inf: no crank yet)."""
-    isfinite = math.isfinite
-    for name in _FLOAT_FIELDS:
-        v = getattr(inp, name)
-        if isinstance(v, float) and not isfinite(v):
-            return False
     v = inp.last_crank_min_voltage_V
-    return not (v != v or v == -math.inf)
+    if v != v or v == -math.inf:
+        return False
+    values = _float_values(inp)
+    try:  # the common case in one step: a finite sum means every term is finite
+        if math.isfinite(sum(values)):
+            return True
+    except (TypeError, OverflowError):
+        pass
+    isfinite = math.isfinite  # the exact test (the sum also overflows for huge finite values)
+    return all(isfinite(x) for x in values if isinstance(x, float))
 
 
 class EssController:
@@ -238,6 +246,11 @@ class EssController:
 
     def __init__(self, params: EssParams) -> None:
         self.p = params
+        st = params.stop
+        self._controls = tuple(  # (name, getter, dead band) of each operator control
+            (name, attrgetter(name), st.travel_dead_band_frac if name.startswith("travel") else st.joystick_dead_band_frac)
+            for name in OPERATOR_CONTROLS
+        )
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -264,6 +277,8 @@ class EssController:
         self._lever_seen_engaged = False
         self._low_since: dict[str, float] = {}
         self._last_logged_inhibit = InhibitReason.NONE
+        self._out_key: tuple[object, ...] = ()
+        self._out: EssOutputs | None = None
         self._starter_prev = False
         self._fault_request: EngineRequest = "off"
         self._key_refusal_logged = False
@@ -280,22 +295,19 @@ class EssController:
             self.state = state
             self._t_state = t
 
-    def _quiet(self, inp: EssInputs) -> tuple[bool, str]:
+    def _quiet(self, inp: EssInputs) -> bool:
         """Operator neutral (every control within its dead band) or lock lever engaged."""
         if inp.lock_lever_engaged:
-            return True, "lock lever engaged"
-        name, value, band = self._most_active(inp)
-        if abs(value) <= band:
-            return True, "operator controls neutral"
-        return False, f"{name} {value:+.2f} beyond dead band {band:.2f}"
+            return True
+        _, value, band = self._most_active(inp)
+        return abs(value) <= band
 
     def _most_active(self, inp: EssInputs) -> tuple[str, float, float]:
         """The control furthest beyond its dead band (name, value, dead band)."""
         best = ("", 0.0, 0.0)
         best_excess = -math.inf
-        for name in OPERATOR_CONTROLS:
-            band = self.p.stop.travel_dead_band_frac if name.startswith("travel") else self.p.stop.joystick_dead_band_frac
-            value = float(getattr(inp, name))
+        for name, get, band in self._controls:
+            value = float(get(inp))
             excess = abs(value) - band
             if excess > best_excess:
                 best, best_excess = (name, value, band), excess
@@ -552,7 +564,7 @@ class EssController:
         # Operator quiet timer (neutral or lock lever), reset by any invalid input.
         quiet = False
         if not invalid:
-            quiet, _ = self._quiet(inp)
+            quiet = self._quiet(inp)
         if quiet:
             if self._quiet_since is None:
                 self._quiet_since = t
@@ -568,6 +580,7 @@ class EssController:
             self._goto(EssState.KEY_OFF, t, events, "key off")
 
         st = self.state
+        inh_running: InhibitReason | None = None  # the running branch's inhibit set, reused below if no transition
         if st is EssState.KEY_OFF:
             if not invalid and inp.key == 2:
                 if self._engage_ok(inp, invalid):
@@ -591,7 +604,7 @@ class EssController:
                 self._fault_request = "off"
                 self._goto(EssState.FAULT, t, events, f"engine stalled: {speed:.0f} rpm < {p.engine.stall_speed_rpm:.0f} rpm without a stop request")
             else:
-                inh = self._inhibit(inp, invalid)
+                inh = inh_running = self._inhibit(inp, invalid)
                 if inh == InhibitReason.NONE:
                     self.stops += 1
                     self._stop_times.append(t)
@@ -675,7 +688,8 @@ class EssController:
             pass  # only key off leaves (handled above)
 
         # ------------------------------------------------------------ outputs
-        inhibit = self._inhibit(inp, invalid)
+        # (without a transition the state and the timers _inhibit reads are as they were)
+        inhibit = inh_running if inh_running is not None and self.state is st else self._inhibit(inp, invalid)
         changed = (int(inhibit) ^ int(self._last_logged_inhibit)) & ~int(_OPERATOR_BITS)  # plain ints: cheap
         if changed and self.state in _RUNNING_STATES:
             added = inhibit & changed
@@ -714,16 +728,9 @@ class EssController:
             request = self._fault_request
         else:
             request = "off"
-        return EssOutputs(
-            state=state,
-            engine_request=request,
-            starter_permitted=starter,
-            pinion_engage_permitted=engage_ok,
-            inhibit=inhibit,
-            restart_reason=self._restart_reason,
-            stops=self.stops,
-            restarts=self.restarts,
-            start_attempts=self.start_attempts,
-            failed_starts=self.failed_starts,
-            events=tuple(events),
-        )
+        key = (state, request, starter, engage_ok, inhibit, self._restart_reason, self.stops, self.restarts, self.start_attempts, self.failed_starts)
+        if not events and key == self._out_key and self._out is not None:
+            return self._out  # the same decision as the last step (immutable): not built again
+        out = EssOutputs(*key, events=tuple(events))
+        self._out_key, self._out = key, (None if events else out)
+        return out

@@ -32,7 +32,7 @@ from typing import Any
 
 import can
 
-from ess import paths
+from ess import frozen, paths
 from ess.config import load, param
 from ess.messages import BusConfig, Decoded, MessageCodec, ReceiveMonitor, Receiver, Rejected, Transmitter, load_bus_config
 from supervisor.ess_logic import EssController, EssInputs, EssOutputs, EssState, InhibitReason, RestartReason
@@ -135,7 +135,8 @@ class SupervisorNode:
         self._plant_step = 0
         self._prev_request = ""
         self._next_status_t = 0.0
-        self._last_elec_t = -math.inf
+        self._op_signals: dict[str, float | int | None] | None = None
+        self._op_inputs = (0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False, False)
         self.now_s = 0.0
         self.last: TickRecord | None = None
         self.fault_reported = False
@@ -193,7 +194,7 @@ class SupervisorNode:
                 if r.name == "PLANT_CRANK":
                     self._plant_step = int(r.signals["PlantStep"])
                     self.now_s = self._step_time(self._plant_step)
-                r = Decoded(r.name, self.now_s, r.signals)
+                r = frozen.build(Decoded, {"name": r.name, "timestamp": self.now_s, "signals": r.signals})
             else:
                 self.now_s = max(self.now_s, r.timestamp)
                 if r.name == "PLANT_CRANK":
@@ -226,19 +227,42 @@ class SupervisorNode:
         crank, elec = self._signals("PLANT_CRANK"), self._signals("PLANT_ELEC")
         g, e = crank.get, elec.get
         sync = _num(g("CrankSync"), 0.0) > 0.5
-        return EngineMeasurement(
-            now,
-            _num(g("CrankAngle"), math.nan) if sync else math.nan,
-            _num(g("EngineSpeedHr"), 0.0),
-            _num(e("StarterCurrent"), 0.0),
-            _num(e("StarterSpeed"), 0.0),
-            _num(e("SolenoidFb"), 0.0) > 0.5,
-            _num(e("BatteryVoltage"), math.nan),
-            _num(e("BatteryCurrent"), 0.0),
-            _num(self._signals("ET1").get("EngCoolantTemp"), math.nan),
-            _num(self._signals("PLANT_MACHINE").get("HydraulicDemand"), 0.0),
-            _num(e("PinionEngaged"), 0.0) > 0.5,
+        return frozen.build(  # every field, in declaration order (tests/test_frozen_records.py)
+            EngineMeasurement,
+            {
+                "t_s": now,
+                "crank_angle_deg": _num(g("CrankAngle"), math.nan) if sync else math.nan,
+                "engine_speed_rpm": _num(g("EngineSpeedHr"), 0.0),
+                "starter_current_A": _num(e("StarterCurrent"), 0.0),
+                "starter_speed_rpm": _num(e("StarterSpeed"), 0.0),
+                "solenoid_feedback": _num(e("SolenoidFb"), 0.0) > 0.5,
+                "battery_voltage_V": _num(e("BatteryVoltage"), math.nan),
+                "battery_current_A": _num(e("BatteryCurrent"), 0.0),
+                "coolant_temp_C": _num(self._signals("ET1").get("EngCoolantTemp"), math.nan),
+                "load_demand": _num(self._signals("PLANT_MACHINE").get("HydraulicDemand"), 0.0),
+                "pinion_engaged": _num(e("PinionEngaged"), 0.0) > 0.5,
+            },
         )
+
+    def _operator_inputs(self) -> tuple[int, float, float, float, float, float, float, bool, bool]:
+        """(key, four joystick axes, two travel levers, lock lever, seat) of the latest
+        PLANT_OPERATOR; converted once per frame (50 ms), not once per tick."""
+        op = self._signals("PLANT_OPERATOR")
+        if op is not self._op_signals:
+            g = op.get
+            self._op_signals = op
+            self._op_inputs = (
+                int(_num(g("KeySwitch"), 0.0)),
+                _num(g("JoyLeftX"), 0.0),
+                _num(g("JoyLeftY"), 0.0),
+                _num(g("JoyRightX"), 0.0),
+                _num(g("JoyRightY"), 0.0),
+                _num(g("TravelLeft"), 0.0),
+                _num(g("TravelRight"), 0.0),
+                bool(g("LockLever")),
+                bool(g("SeatSwitch")),
+            )
+        return self._op_inputs
 
     def tick(self, now_s: float | None = None) -> list[can.Message]:
         """Decide for this control step and return the frames to send."""
@@ -249,28 +273,31 @@ class SupervisorNode:
         stale = self.monitor.stale(now)
         invalid = self._invalid(now)
         meas = self.measurement(now)
-        op = self._signals("PLANT_OPERATOR")
-        ess_in = EssInputs(
-            t_s=now,
-            engine_speed_rpm=meas.engine_speed_rpm,
-            key=int(_num(op.get("KeySwitch"), 0.0)),
-            joystick_left_x=_num(op.get("JoyLeftX"), 0.0),
-            joystick_left_y=_num(op.get("JoyLeftY"), 0.0),
-            joystick_right_x=_num(op.get("JoyRightX"), 0.0),
-            joystick_right_y=_num(op.get("JoyRightY"), 0.0),
-            travel_left=_num(op.get("TravelLeft"), 0.0),
-            travel_right=_num(op.get("TravelRight"), 0.0),
-            lock_lever_engaged=bool(op.get("LockLever")),
-            seat_occupied=bool(op.get("SeatSwitch")),
-            hydraulic_demand_frac=meas.load_demand,
-            soc_estimate=self._soc_est,
-            battery_voltage_V=meas.battery_voltage_V,
-            coolant_temp_C=meas.coolant_temp_C,
-            inputs_stale=bool(stale),
-            inputs_invalid=invalid,
-            start_phase=self.start.phase,
-            ess_enabled=self.ess_enabled,
-            last_crank_min_voltage_V=self._crank_min_V,
+        key, jlx, jly, jrx, jry, tl, tr, lever, seat = self._operator_inputs()
+        ess_in = frozen.build(  # every field, in declaration order (tests/test_frozen_records.py)
+            EssInputs,
+            {
+                "t_s": now,
+                "engine_speed_rpm": meas.engine_speed_rpm,
+                "key": key,
+                "joystick_left_x": jlx,
+                "joystick_left_y": jly,
+                "joystick_right_x": jrx,
+                "joystick_right_y": jry,
+                "travel_left": tl,
+                "travel_right": tr,
+                "lock_lever_engaged": lever,
+                "seat_occupied": seat,
+                "hydraulic_demand_frac": meas.load_demand,
+                "soc_estimate": self._soc_est,
+                "battery_voltage_V": meas.battery_voltage_V,
+                "coolant_temp_C": meas.coolant_temp_C,
+                "inputs_stale": bool(stale),
+                "inputs_invalid": invalid,
+                "start_phase": self.start.phase,
+                "ess_enabled": self.ess_enabled,
+                "last_crank_min_voltage_V": self._crank_min_V,
+            },
         )
         out = self.ess.update(ess_in)
         for e in out.events:

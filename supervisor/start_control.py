@@ -41,7 +41,7 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 from supervisor.estimation import CrankEstimate, CrankKalman
 from supervisor.params import AdaptivePI as AdaptivePISettings
@@ -694,10 +694,22 @@ class StartManager:
         self.reason = ""
         self.speed_cmd_rpm = params.speeds.target_idle_rpm
         self.record = _StartRecord()
-        self.telemetry: StartTelemetry | None = None
+        # the last update's StartTelemetry, kept as its (args, kwargs) until read: nothing in the
+        # control loop reads it, and building the 14-field record every period cost ~2.5 us
+        self._telemetry: StartTelemetry | tuple[tuple[Any, ...], dict[str, Any] | None] | None = None
         self._reset_start_state()
 
     # ------------------------------------------------------------ public API
+
+    @property
+    def telemetry(self) -> StartTelemetry | None:
+        """What the last :meth:`update` did (None before the first)."""
+        tel = self._telemetry
+        if tel is None or isinstance(tel, StartTelemetry):
+            return tel
+        args, kwargs = tel
+        tel = self._telemetry = StartTelemetry(*args, **(kwargs or {}))
+        return tel
 
     @property
     def start_complete(self) -> bool:
@@ -747,10 +759,10 @@ class StartManager:
                 self.kf.reset()
             est = None
         if self.phase == "idle":
-            self.telemetry = StartTelemetry(t, "idle", omega_est_rad_s=meas.engine_speed_rpm * _RPM)
+            self._telemetry = ((t, "idle"), {"omega_est_rad_s": meas.engine_speed_rpm * _RPM})
             return EngineCommand.stop()
         if self.phase == "failed":
-            self.telemetry = StartTelemetry(t, "failed", omega_est_rad_s=meas.engine_speed_rpm * _RPM)
+            self._telemetry = ((t, "failed"), {"omega_est_rad_s": meas.engine_speed_rpm * _RPM})
             return EngineCommand.stop()
         if math.isnan(self._temp_at_start):
             self._temp_at_start = meas.coolant_temp_C
@@ -875,7 +887,7 @@ class StartManager:
             self._fail(f"stall: {meas.engine_speed_rpm:.0f} rpm in the running phase", t)
             return EngineCommand.stop()
         fuel = self._fuel(meas, t)
-        self.telemetry = StartTelemetry(t, "running", fuel_mg=fuel)
+        self._telemetry = ((t, "running"), {"fuel_mg": fuel})
         return EngineCommand(False, "torque" if self.method != "traditional" else "battery", 0.0, True, fuel)
 
     def _traditional(self, meas: EngineMeasurement, t: float, dt: float) -> EngineCommand:  # noqa: ARG002
@@ -899,7 +911,7 @@ class StartManager:
             self._t_running = t
         if math.isnan(self.record.t_engaged_s) and meas.solenoid_feedback:
             self.record.t_engaged_s = t
-        self.telemetry = StartTelemetry(t, self.phase, fuel_mg=fuel)
+        self._telemetry = ((t, self.phase), {"fuel_mg": fuel})
         return EngineCommand(solenoid, "battery", 0.0, inject, fuel)
 
     def _track_cylinders(self, theta: float, meas: EngineMeasurement, dt: float) -> None:
@@ -951,7 +963,7 @@ class StartManager:
         w_est = est.omega_rad_s if est.synced else meas.engine_speed_rpm * _RPM
         if self._profile is None:
             if not engaged:  # wait for the pinion before applying torque
-                self.telemetry = StartTelemetry(t, self.phase, omega_est_rad_s=w_est)
+                self._telemetry = ((t, self.phase), {"omega_est_rad_s": w_est})
                 return EngineCommand(True, "torque", 0.0, False, 0.0)
             self._profile = SpeedProfile(self.p.profile, max(w_est, 0.0), w_target, accel_cap=self.acceleration_envelope)
             self._tau_profile = 0.0
@@ -1034,20 +1046,23 @@ class StartManager:
         inject = self.phase == "handover"
         # Complementary fade: the mf0 feed-forward rises as the starter's torque limit falls.
         fuel = self._fuel(meas, t, ff_scale=1.0 - ramp) if inject else 0.0
-        self.telemetry = StartTelemetry(
-            t,
-            self.phase,
-            omega_des_rad_s=w_des,
-            alpha_des_rad_s2=a_des,
-            omega_est_rad_s=w_est,
-            theta_est_deg=theta,
-            tau_ff_Nm=ff,
-            tau_c_Nm=tau_c,
-            tau_limit_Nm=lim,
-            w_p=step.w_p if step else math.nan,
-            w_i=step.w_i if step else math.nan,
-            eta=step.eta if step else math.nan,
-            eta_bound=step.eta_bound if step else math.nan,
-            fuel_mg=fuel,
+        self._telemetry = (  # every StartTelemetry field, in order
+            (
+                t,
+                self.phase,
+                w_des,
+                a_des,
+                w_est,
+                theta,
+                ff,
+                tau_c,
+                lim,
+                step.w_p if step else math.nan,
+                step.w_i if step else math.nan,
+                step.eta if step else math.nan,
+                step.eta_bound if step else math.nan,
+                fuel,
+            ),
+            None,
         )
         return EngineCommand(True, "torque", cmd, inject, fuel)

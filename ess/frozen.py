@@ -1,0 +1,27 @@
+"""Frozen dataclass instances built without their ``__init__``, for the per-period hot paths.
+
+A ``@dataclass(frozen=True)`` ``__init__`` sets every field through
+``object.__setattr__`` (the class's own ``__setattr__`` raises): ~100 ns a field,
+so a 20-field record costs ~2.5 us.  The control loops build several such
+records every 2 ms period.  :func:`build` makes the same instance - same
+class, same fields in the same order, same immutability afterwards - from one
+dict display in ~0.5 us.  The caller must give every field, in declaration
+order; tests/test_frozen_records.py checks each call site against
+``dataclasses.fields``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+_new = object.__new__
+_object_setattr = object.__setattr__  # bypasses the frozen __setattr__ (on a fresh instance only)
+
+
+def build(cls: type[T], fields: dict[str, Any]) -> T:
+    """An instance of the frozen dataclass ``cls`` whose ``__dict__`` is ``fields`` (taken, not copied)."""
+    r = _new(cls)
+    _object_setattr(r, "__dict__", fields)
+    return r
