@@ -23,6 +23,7 @@ Nested dataclass fields map to nested TOML tables.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 import typing
@@ -126,11 +127,16 @@ def _check_scalar(value: Any, typ: Any, f: dataclasses.Field, dotted: str, src: 
     return value
 
 
+@functools.lru_cache(maxsize=None)  # a parameter class's hints do not change; resolving them is most of a load
+def _type_hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
 def _build(cls: type[T], data: Any, origins: dict[str, str], prefix: str, default_src: str) -> T:
     table_name = prefix.rstrip(".") or "(top level)"
     if not isinstance(data, dict):
         raise ConfigError(f"{_where(origins, prefix.rstrip('.'), default_src)}: {table_name} must be a table")
-    hints = typing.get_type_hints(cls)
+    hints = _type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for key in data:
         if key not in fields:

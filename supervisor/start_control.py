@@ -41,6 +41,7 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any, Literal
 
 from supervisor.estimation import CrankEstimate, CrankKalman
@@ -302,6 +303,7 @@ def _friction_coefficients(p: ControllerParams, temp_C: float) -> tuple[float, f
     )
 
 
+@lru_cache(maxsize=16)  # a pure function of the (frozen) parameters; ~5 ms, at every StartManager
 def _cycle_mean_terms(p: ControllerParams) -> tuple[float, float]:
     """Cycle means of (indicated torque, sum of gauge pressures) for the "no sync" case."""
     r, a_pis, _, lam, _ = _geometry(p)
@@ -317,6 +319,7 @@ def _cycle_mean_terms(p: ControllerParams) -> tuple[float, float]:
     return tind / n, psum / n
 
 
+@lru_cache(maxsize=16)  # as _cycle_mean_terms: 1441 evaluations of eq. (42), ~15 ms
 def _pulse_range(p: ControllerParams, cycle_means: tuple[float, float]) -> tuple[float, float]:
     """(min, max) over the cycle of eq. (42)'s compression pulse around its cycle mean [N m at the starter].
 
