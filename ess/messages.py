@@ -111,19 +111,38 @@ def crc8_j1850(data: bytes | bytearray | Iterable[int], init: int = 0xFF) -> int
 _ID_CRC: dict[int, int] = {}  # CRC register after the 4 identifier bytes, per identifier
 
 
-def _frame_crc(frame_id: int, data: bytes | bytearray) -> int:
-    """CRC-8 J1850 over the identifier (4 bytes, big-endian) then the payload after byte 0."""
-    t = _CRC8_J1850
+def _id_crc(frame_id: int) -> int:
+    """The CRC register after the identifier's 4 bytes (big-endian), cached per identifier."""
     crc = _ID_CRC.get(frame_id)
     if crc is None:
+        t = _CRC8_J1850
         crc = 0xFF
         for b in frame_id.to_bytes(4, "big"):
             crc = t[crc ^ b]
         if len(_ID_CRC) < 4096:  # bounded: foreign identifiers on a bus must not grow it
             _ID_CRC[frame_id] = crc
+    return crc
+
+
+def _frame_crc(frame_id: int, data: bytes | bytearray) -> int:
+    """CRC-8 J1850 over the identifier (4 bytes, big-endian) then the payload after byte 0."""
+    t = _CRC8_J1850
+    crc = _id_crc(frame_id)
     for b in data[1:]:
         crc = t[crc ^ b]
     return crc ^ 0xFF
+
+
+def _compile_word_crc(frame_id: int, dlc: int) -> Callable[[int], int]:
+    """``(payload as a little-endian int) -> CRC byte`` for one identifier: :func:`_frame_crc`
+    unrolled over the payload bytes, with the identifier's register folded in (same values,
+    tests/test_messages.py; ~2x faster, and the codec already holds the payload as an int)."""
+    lines = ["def crc(word):", f"    c = {_id_crc(frame_id)}"]
+    lines += [f"    c = _T[c ^ ((word >> {8 * k}) & 0xFF)]" for k in range(1, dlc)]
+    lines.append("    return c ^ 0xFF")
+    ns: dict[str, Any] = {"_T": _CRC8_J1850}
+    exec("\n".join(lines), ns)  # noqa: S102 - generated from the identifier and DLC, no outside text
+    return ns["crc"]
 
 
 # --------------------------------------------------------------------------- codec
@@ -271,6 +290,9 @@ class MessageCodec:
         }
 
         # straight-line fast paths, generated per message from the same plans (see _compile_*)
+        self._crc_fast: dict[str, Callable[[int], int]] = {
+            md.name: _compile_word_crc(md.frame_id, md.dlc) for md in self.by_name.values() if md.protected
+        }
         self._enc_fast: dict[str, Callable[..., bytes | None]] = {n: self._compile_encoder(n) for n in self.by_name}
         self._dec_fast: dict[str, Callable[[int], tuple[dict[str, float | int | None], str | None]]] = {
             n: self._compile_decoder(n) for n in self.by_name
@@ -307,12 +329,9 @@ class MessageCodec:
         lines.append("    except (KeyError, TypeError, ValueError):")
         lines.append("        return None")
         if md.protected:
-            lines.append(f"    data = bytearray(word.to_bytes({md.dlc}, 'little'))")
-            lines.append(f"    data[0] = _frame_crc({md.frame_id}, data)")
-            lines.append("    return bytes(data)")
-        else:
-            lines.append(f"    return word.to_bytes({md.dlc}, 'little')")
-        ns: dict[str, Any] = {"_frame_crc": _frame_crc}
+            lines.append("    word |= _crc(word)  # byte 0 (no other signal there)")
+        lines.append(f"    return word.to_bytes({md.dlc}, 'little')")
+        ns: dict[str, Any] = {"_crc": self._crc_fast.get(name)}
         exec("\n".join(lines), ns)  # noqa: S102 - generated from the DBC plans above, no outside text
         return ns["enc"]
 
@@ -460,6 +479,15 @@ class MessageCodec:
     def check_crc(self, md: MessageDef, data: bytes | bytearray) -> bool:
         return not md.protected or data[0] == _frame_crc(md.frame_id, data)
 
+    def check_and_decode(self, md: MessageDef, data: bytes | bytearray) -> tuple[dict[str, float | int | None], str | None] | None:
+        """:meth:`check_crc` then :meth:`decode_checked` on a payload of the message's DLC, with
+        the payload read as an int once: None for a bad CRC, else (values, first implausible signal)."""
+        word = int.from_bytes(data, "little")
+        crc = self._crc_fast.get(md.name)
+        if crc is not None and (word & 0xFF) != crc(word):
+            return None
+        return self._dec_fast[md.name](word)
+
 
 @lru_cache(maxsize=4)
 def _load(path: str) -> MessageCodec:
@@ -482,13 +510,17 @@ class Transmitter:
         self.codec = codec
         self.node = node
         self._counters: dict[str, int] = {}
+        self._checked: dict[str, MessageDef] = {}  # messages this node may send (known, its own)
 
     def frame(self, name: str, values: Mapping[str, Any], timestamp: float = 0.0) -> can.Message:
-        md = self.codec.by_name.get(name)
+        md = self._checked.get(name)
         if md is None:
-            raise EncodeError(f"unknown message {name!r}")
-        if self.node is not None and md.sender != self.node:
-            raise EncodeError(f"{name} is transmitted by {md.sender}, not {self.node}")
+            md = self.codec.by_name.get(name)
+            if md is None:
+                raise EncodeError(f"unknown message {name!r}")
+            if self.node is not None and md.sender != self.node:
+                raise EncodeError(f"{name} is transmitted by {md.sender}, not {self.node}")
+            self._checked[name] = md
         ctr = None
         if md.protected:
             ctr = (self._counters.get(name, -1) + 1) & 0xF
@@ -588,9 +620,10 @@ class Receiver:
         data = msg.data
         if msg.dlc != md.dlc or len(data) != md.dlc:
             return self._reject("wrong_dlc", fid, ts, md.name, f"dlc {msg.dlc}, expected {md.dlc}")
-        if md.protected and not self.codec.check_crc(md, data):
+        checked = self.codec.check_and_decode(md, data)
+        if checked is None:
             return self._reject("bad_crc", fid, ts, md.name)
-        values, bad = self.codec.decode_checked(md, data)
+        values, bad = checked
         if md.protected:
             ctr = int(values[COUNTER_SIGNAL])
             last = self._last_counter.get(md.name)

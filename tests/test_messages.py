@@ -202,9 +202,9 @@ def test_dbc_loads_strict_and_matches_codec() -> None:
 
 
 def test_generated_fast_paths_equal_the_general_codec() -> None:
-    """encode/decode_raw run generated straight-line code per message; on any input - random
-    payloads, in-range values, NaN, None, choice names, out-of-range, missing and extra signals -
-    they give exactly what the plan-driven general path gives (bytes, values and types, or the
+    """encode/decode_raw/check_and_decode and the CRC run generated straight-line code per
+    message; on any input - random payloads, in-range values, NaN, None, choice names,
+    out-of-range, missing and extra signals - they give exactly what the plan-driven general path gives (bytes, values and types, or the
     same EncodeError message)."""
     import math
     import random
@@ -220,7 +220,11 @@ def test_generated_fast_paths_equal_the_general_codec() -> None:
         assert a == b and all(type(a[k]) is type(b[k]) for k in a), md.name
         assert c.decode_checked(md, data) == (b, c.implausible_signal(md, b)), md.name
         if md.protected:
-            assert _frame_crc(md.frame_id, data) == crc8_j1850(md.frame_id.to_bytes(4, "big") + data[1:])
+            crc = _frame_crc(md.frame_id, data)
+            assert crc == crc8_j1850(md.frame_id.to_bytes(4, "big") + data[1:])
+            assert c._crc_fast[md.name](int.from_bytes(data, "little")) == crc, md.name
+        expect = (b, c.implausible_signal(md, b)) if c.check_crc(md, data) else None
+        assert c.check_and_decode(md, data) == expect, md.name
         vals: dict[str, object] = {}
         for sd in md.signals:
             if md.protected and sd.name in ("Crc", "Counter"):
