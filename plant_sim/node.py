@@ -26,6 +26,7 @@ from typing import Protocol
 
 import can
 
+from ess import frozen
 from ess.messages import Decoded, MessageCodec, Receiver, Rejected, Transmitter
 from plant_sim.plant import ActuatorCommand, Plant, PlantInputs, SensorReadings
 
@@ -61,8 +62,10 @@ class OperatorSource(Protocol):
 def idle_operator(ambient_temp_C: float = 25.0, key: int = 1) -> OperatorSource:
     """An operator who sits with the key on, hands off, lock lever engaged, no demand."""
 
+    frame = OperatorFrame(key, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, True, 0.0, 0.0, ambient_temp_C)
+
     def at(t_s: float, engine_speed_rpm: float) -> OperatorFrame:  # noqa: ARG001
-        return OperatorFrame(key, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, True, 0.0, 0.0, ambient_temp_C)
+        return frame
 
     return at
 
@@ -75,12 +78,15 @@ def _clip(x: float, lo: float, hi: float) -> float:
 
 def command_from_signals(sig: dict[str, float | int | None]) -> ActuatorCommand:
     """``SUP_ENGINE_CMD`` signals -> the plant's actuator command."""
-    return ActuatorCommand(
-        solenoid=bool(sig["SolenoidCmd"]),
-        starter_mode="torque" if sig["StarterMode"] == 1 else "battery",
-        starter_torque_cmd_Nm=float(sig["StarterTorqueCmd"] or 0.0),
-        injection_enable=bool(sig["InjectionEnable"]),
-        fuel_mass_mg_per_stroke=float(sig["FuelMassCmd"] or 0.0),
+    return frozen.build(  # every field in order (tests/test_frozen_records.py); the mode is always valid
+        ActuatorCommand,
+        {
+            "solenoid": bool(sig["SolenoidCmd"]),
+            "starter_mode": "torque" if sig["StarterMode"] == 1 else "battery",
+            "starter_torque_cmd_Nm": float(sig["StarterTorqueCmd"] or 0.0),
+            "injection_enable": bool(sig["InjectionEnable"]),
+            "fuel_mass_mg_per_stroke": float(sig["FuelMassCmd"] or 0.0),
+        },
     )
 
 
@@ -140,6 +146,7 @@ class PlantNode:
         self._fuel_rate_L_h = 0.0
         self.last_readings: SensorReadings | None = None
         self.last_operator: OperatorFrame | None = None
+        self._inputs: PlantInputs | None = None
 
     # ------------------------------------------------------------------ receive
     def on_frame(self, msg: can.Message) -> Decoded | Rejected | None:
@@ -172,12 +179,20 @@ class PlantNode:
             self.deadline_misses += 1
         speed = self.last_readings.engine_speed_rpm if self.last_readings is not None else 0.0
         op = self.operator(self.t_s, speed)
-        inputs = PlantInputs(
-            load_torque_Nm=op.load_torque_Nm,
-            alternator_enable=self.alternator_enable,
-            alternator_vref_V=self.alternator_vref_V,
-            ambient_temp_C=op.ambient_temp_C,
-        )
+        inputs = self._inputs
+        if (
+            inputs is None
+            or inputs.load_torque_Nm != op.load_torque_Nm
+            or inputs.ambient_temp_C != op.ambient_temp_C
+            or inputs.alternator_enable != self.alternator_enable
+            or inputs.alternator_vref_V != self.alternator_vref_V
+        ):  # a new record only when an input changed (the plant refills its inputs when it gets one)
+            inputs = self._inputs = PlantInputs(
+                load_torque_Nm=op.load_torque_Nm,
+                alternator_enable=self.alternator_enable,
+                alternator_vref_V=self.alternator_vref_V,
+                ambient_temp_C=op.ambient_temp_C,
+            )
         readings = self.plant.step(cmd, inputs, self.dt * periods)
         self.step_k += periods
         self.t_s = self.step_k * self.dt

@@ -46,6 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
+from ess import frozen
 from supervisor.params import BatteryModel, CrankKalmanSettings, SocEstimatorSettings
 
 __all__ = ["CrankEstimate", "CrankKalman", "SocEstimate", "SocEstimator", "ocv_V", "docv_dsoc_V"]
@@ -147,14 +148,17 @@ class CrankKalman:
         self.synced = True
 
     def _estimate(self, t_s: float) -> CrankEstimate:
-        x = self.kf.x
-        return CrankEstimate(
-            t_s=t_s,
-            synced=True,
-            theta_deg=math.degrees(float(x[0])) % 720.0,
-            omega_rad_s=float(x[1]),
-            alpha_rad_s2=float(x[2]),
-            omega_std_rad_s=math.sqrt(max(float(self.kf.P[1, 1]), 0.0)),
+        th, w, a = self.kf.x.tolist()
+        return frozen.build(  # every field, in declaration order (tests/test_frozen_records.py)
+            CrankEstimate,
+            {
+                "t_s": t_s,
+                "synced": True,
+                "theta_deg": math.degrees(th) % 720.0,
+                "omega_rad_s": w,
+                "alpha_rad_s2": a,
+                "omega_std_rad_s": math.sqrt(max(float(self.kf.P[1, 1]), 0.0)),
+            },
         )
 
     # -------------------------------------------------------------- the step
@@ -306,6 +310,7 @@ class SocEstimator:
         self.ekf.R = np.array([[settings.voltage_noise_std_V**2]])
         self._t: float | None = None
         self._i_last = 0.0
+        self._dt_cached = math.nan
 
     def _hx(self, x: np.ndarray, current_A: float) -> float:
         return ocv_V(self.b, float(x[0])) - self.b.internal_resistance_ohm * current_A - float(x[1])
@@ -319,11 +324,13 @@ class SocEstimator:
         if self._t is not None:
             dt = t_s - self._t
             if dt > 0.0:
-                tau = self.b.polarisation_time_constant_s
-                a = math.exp(-dt / tau)
-                ekf.F = np.array([[1.0, 0.0], [0.0, a]])
-                ekf.B = np.array([[-dt / (3600.0 * self.b.capacity_Ah)], [self.b.polarisation_resistance_ohm * (1.0 - a)]])
-                ekf.Q = np.array([[self.s.soc_process_std_per_sqrt_s**2 * dt, 0.0], [0.0, self.s.polarisation_process_std_V_per_sqrt_s**2 * dt]])
+                if dt != self._dt_cached:  # PLANT_ELEC comes at a fixed period: F, B, Q once
+                    tau = self.b.polarisation_time_constant_s
+                    a = math.exp(-dt / tau)
+                    ekf.F = np.array([[1.0, 0.0], [0.0, a]])
+                    ekf.B = np.array([[-dt / (3600.0 * self.b.capacity_Ah)], [self.b.polarisation_resistance_ohm * (1.0 - a)]])
+                    ekf.Q = np.array([[self.s.soc_process_std_per_sqrt_s**2 * dt, 0.0], [0.0, self.s.polarisation_process_std_V_per_sqrt_s**2 * dt]])
+                    self._dt_cached = dt
                 ekf.predict(u=np.array([self._i_last]))
                 self._t = t_s
         else:

@@ -27,6 +27,7 @@ import logging
 import math
 from dataclasses import dataclass
 
+from ess import frozen
 from supervisor.params import FuelMap, InjectionPID
 
 __all__ = ["FuelMapLookup", "PidOutput", "InjectionPid"]
@@ -147,13 +148,16 @@ class InjectionPid:
         self.integral_mg = cand
         u = rest + self.integral_mg
         eps = 1e-9
-        out = PidOutput(
-            fuel_mg_per_stroke=min(max(u, lo), hi),
-            feedforward_mg=ff,
-            p_mg=p,
-            i_mg=self.integral_mg,
-            d_mg=self._d_filt,
-            saturated=u >= hi - eps or u <= lo + eps,
+        out = frozen.build(  # every field, in declaration order (tests/test_frozen_records.py)
+            PidOutput,
+            {
+                "fuel_mg_per_stroke": min(max(u, lo), hi),
+                "feedforward_mg": ff,
+                "p_mg": p,
+                "i_mg": self.integral_mg,
+                "d_mg": self._d_filt,
+                "saturated": u >= hi - eps or u <= lo + eps,
+            },
         )
         if dt >= 0.0 or self._t_last is None:
             self._t_last = t_s

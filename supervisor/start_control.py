@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any, Literal
 
+from ess import frozen
 from supervisor.estimation import CrankEstimate, CrankKalman
 from supervisor.params import AdaptivePI as AdaptivePISettings
 from supervisor.params import ControllerParams, ProfileDesign
@@ -121,7 +122,24 @@ class EngineCommand:
     @staticmethod
     def stop() -> "EngineCommand":
         """Fuel cut, starter off."""
-        return EngineCommand(False, "torque", 0.0, False, 0.0)
+        return _STOP
+
+
+_STOP = EngineCommand(False, "torque", 0.0, False, 0.0)
+
+
+def _command(solenoid: bool, starter_mode: str, torque_Nm: float, injection: bool, fuel_mg: float) -> EngineCommand:
+    """An EngineCommand without its __init__ (built every control period; ess.frozen)."""
+    return frozen.build(
+        EngineCommand,
+        {
+            "solenoid": solenoid,
+            "starter_mode": starter_mode,
+            "starter_torque_cmd_Nm": torque_Nm,
+            "injection_enable": injection,
+            "fuel_mass_mg_per_stroke": fuel_mg,
+        },
+    )
 
 
 # ============================================================== inverse model
@@ -519,7 +537,19 @@ class AdaptivePI:
         self._u2 = self._u1
         self._u1 = u if u_total_prev is None else u_total_prev
         self._sign = sign
-        self.last = AdaptiveStep(u, o_p, self.o_i, self.w_p, self.w_i, eta, bound, sign)
+        self.last = frozen.build(  # every field, in declaration order (tests/test_frozen_records.py)
+            AdaptiveStep,
+            {
+                "u_Nm": u,
+                "o_p_Nm": o_p,
+                "o_i_Nm": self.o_i,
+                "w_p": self.w_p,
+                "w_i": self.w_i,
+                "eta": eta,
+                "eta_bound": bound,
+                "jacobian_sign": sign,
+            },
+        )
         return self.last
 
     def record_applied(self, u_total: float) -> None:
@@ -891,7 +921,7 @@ class StartManager:
             return EngineCommand.stop()
         fuel = self._fuel(meas, t)
         self._telemetry = ((t, "running"), {"fuel_mg": fuel})
-        return EngineCommand(False, "torque" if self.method != "traditional" else "battery", 0.0, True, fuel)
+        return _command(False, "torque" if self.method != "traditional" else "battery", 0.0, True, fuel)
 
     def _traditional(self, meas: EngineMeasurement, t: float, dt: float) -> EngineCommand:  # noqa: ARG002
         sp = self.p.speeds
@@ -915,7 +945,7 @@ class StartManager:
         if math.isnan(self.record.t_engaged_s) and meas.solenoid_feedback:
             self.record.t_engaged_s = t
         self._telemetry = ((t, self.phase), {"fuel_mg": fuel})
-        return EngineCommand(solenoid, "battery", 0.0, inject, fuel)
+        return _command(solenoid, "battery", 0.0, inject, fuel)
 
     def _track_cylinders(self, theta: float, meas: EngineMeasurement, dt: float) -> None:
         """Move the first-cycle-from-rest tracker to ``theta`` (its pressures are read at the
@@ -967,7 +997,7 @@ class StartManager:
         if self._profile is None:
             if not engaged:  # wait for the pinion before applying torque
                 self._telemetry = ((t, self.phase), {"omega_est_rad_s": w_est})
-                return EngineCommand(True, "torque", 0.0, False, 0.0)
+                return _command(True, "torque", 0.0, False, 0.0)
             self._profile = SpeedProfile(self.p.profile, max(w_est, 0.0), w_target, accel_cap=self.acceleration_envelope)
             self._tau_profile = 0.0
         # Profile clock: slows when the engine lags (torque or current limited), stops at 2x.
@@ -1068,4 +1098,4 @@ class StartManager:
             ),
             None,
         )
-        return EngineCommand(True, "torque", cmd, inject, fuel)
+        return _command(True, "torque", cmd, inject, fuel)

@@ -38,5 +38,16 @@ def test_every_call_site_in_the_closed_loop_gives_every_field_in_order(monkeypat
     monkeypatch.setattr(frozen, "build", checked)
     s = run_start("proposed", duration_s=1.6)
     assert s["engine_speed_rpm"].max() > 800.0  # the crank ran, so every hot path did
-    expected = {"SensorReadings", "TrueState", "EngineMeasurement", "EssInputs", "Decoded"}
+    expected = {
+        "SensorReadings",
+        "TrueState",
+        "ActuatorCommand",
+        "Decoded",
+        "EngineMeasurement",
+        "EssInputs",
+        "CrankEstimate",
+        "AdaptiveStep",
+        "PidOutput",
+        "EngineCommand",
+    }
     assert expected <= set(seen), sorted(seen)

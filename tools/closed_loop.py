@@ -199,9 +199,10 @@ def _record(rec: list[tuple[float, ...]], pn: PlantNode, sup: SupervisorNode, pl
 def key_start_operator(t_key_s: float = 0.1, hold_s: float = 0.3, ambient_temp_C: float = 25.0) -> OperatorSource:
     """Key off, then START at ``t_key_s`` for ``hold_s``, then RUN; hands off, lever engaged."""
 
+    off, start, run = (OperatorFrame(k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, True, 0.0, 0.0, ambient_temp_C) for k in (0, 2, 1))
+
     def at(t_s: float, engine_speed_rpm: float) -> OperatorFrame:  # noqa: ARG001
-        key = 0 if t_s < t_key_s else 2 if t_s < t_key_s + hold_s else 1
-        return OperatorFrame(key, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, True, 0.0, 0.0, ambient_temp_C)
+        return off if t_s < t_key_s else start if t_s < t_key_s + hold_s else run
 
     return at
 
