@@ -389,24 +389,30 @@ def inverse_model(
     """
     r, a_pis, _, lam, _ = _geometry(p)
     kfr1, kfr2, kfr3 = _friction_coefficients(p, temp_C)
+    e = p.engine
     if math.isfinite(theta_deg):
         tind, psum = 0.0, 0.0
         ps = pressures_Pa if pressures_Pa is not None else motored_pressures_Pa(theta_deg, p)
-        for tdc, pc in zip(p.engine.cylinder_tdc_deg, ps):
-            g = pc - p.engine.ambient_pressure_Pa
+        p_amb = e.ambient_pressure_Pa
+        for tdc, pc in zip(e.cylinder_tdc_deg, ps):
+            g = pc - p_amb
             tind += g * a_pis * r * _lever(_local_angle_rad(theta_deg, tdc), lam)  # eq. (11)
             psum += g
     else:
         tind, psum = cycle_means if cycle_means is not None else _cycle_mean_terms(p)
     w = omega_rad_s
+    d = p.driveline
     # Cranking is forward: the Coulomb terms oppose forward motion even from rest.
     fr = p.friction.kfr0_m3 * psum + kfr1 + kfr2 * w + kfr3 * w * abs(w)  # eq. (17)
     inertia = p.crank_inertia_kgm2(pinion_engaged=True) * alpha_des_rad_s2
-    tau_l = -p.driveline.pump_drag_torque_Nm
-    alt = p.driveline.belt_ratio * p.driveline.alternator_torque_Nm
+    tau_l = -d.pump_drag_torque_Nm
+    alt = d.belt_ratio * d.alternator_torque_Nm
     # eq. (42); plus the motor's own friction, which the motor torque must also overcome
-    tau_s = (inertia - tind + fr - tau_l + alt) / p.driveline.ring_gear_ratio + p.driveline.starter_friction_Nm
-    return InverseModelTerms(tau_s, inertia, tind, fr, tau_l, alt)
+    tau_s = (inertia - tind + fr - tau_l + alt) / d.ring_gear_ratio + d.starter_friction_Nm
+    return frozen.build(  # every field, in declaration order (tests/test_frozen_records.py)
+        InverseModelTerms,
+        {"tau_S_Nm": tau_s, "inertia_Nm": inertia, "indicated_Nm": tind, "friction_Nm": fr, "load_Nm": tau_l, "alternator_Nm": alt},
+    )
 
 
 # ============================================================== adaptive PI
@@ -604,26 +610,29 @@ class SpeedProfile:
         j = a_max / design.jerk_time_s if design.jerk_time_s > 0.0 else math.inf
         ts, ws, as_ = [0.0], [self.w0], [0.0]
         w, acc, t = self.w0, 0.0, 0.0
-        while self.wf - w > 1e-9:
+        # (built inside one control period: the loop's constants and methods bound once)
+        wf, jh, j2, finite_j, sqrt = self.wf, j * h, 2.0 * j, math.isfinite(j), math.sqrt
+        add_t, add_w, add_a = ts.append, ws.append, as_.append
+        while wf - w > 1e-9:
             c = cap(w)
             if c <= 0.0:
                 raise ValueError(f"speed profile: the starter cannot accelerate the crank at {w / _RPM:.0f} rpm (envelope {c:.1f} rad/s^2)")
-            up = min(acc + j * h, a_max, c)
-            tail = math.sqrt(2.0 * j * (self.wf - w)) if math.isfinite(j) else math.inf
-            if up <= tail - j * h:  # (one step early, so the arrival starts without a jump in a)
+            up = min(acc + jh, a_max, c)
+            tail = sqrt(j2 * (wf - w)) if finite_j else math.inf
+            if up <= tail - jh:  # (one step early, so the arrival starts without a jump in a)
                 acc = up
-                w = min(w + acc * h, self.wf)
+                w = min(w + acc * h, wf)
                 t += h
             elif tail / j <= h:  # the arrival ends inside this step
                 t += tail / j
-                w, acc = self.wf, 0.0
+                w, acc = wf, 0.0
             else:  # on the arrival curve: a falls at jerk j, wf - w = a^2 / (2 j) exactly
-                acc = tail - j * h
-                w = self.wf - acc * acc / (2.0 * j)
+                acc = tail - jh
+                w = wf - acc * acc / j2
                 t += h
-            ts.append(t)
-            ws.append(w)
-            as_.append(acc)
+            add_t(t)
+            add_w(w)
+            add_a(acc)
             if t > 60.0:
                 raise ValueError("speed profile: no arrival within 60 s")
         return ts, ws, as_
@@ -826,13 +835,25 @@ class StartManager:
         700 A it binds from ~600 rpm, and there the profile clock
         (``hold_error_rpm``) slows the reference instead.
         """
+        return self._envelope()(omega_rad_s)
+
+    def _envelope(self) -> Callable[[float], float]:
+        """:meth:`acceleration_envelope` at the present crank-start temperature, with every
+        constant bound once: the speed profile evaluates it ~10^3 times in the one control
+        period it is built in (same arithmetic, same values)."""
         st, rg = self.p.starter, self.p.driveline.ring_gear_ratio
-        w = max(omega_rad_s, 0.0)
-        avail = st.torque_max_Nm if w <= 0.0 else min(st.torque_max_Nm, st.power_max_W / (w * rg))
+        t_max, p_max = st.torque_max_Nm, st.power_max_W
+        frac, inertia = self.p.profile.envelope_fraction, self.p.crank_inertia_kgm2(pinion_engaged=True)
         temp = self._temp_at_start if math.isfinite(self._temp_at_start) else 25.0
         c0, c1, c2 = self._hold_coefficients(temp)
-        hold = c0 + (c1 + c2 * w) * w
-        return self.p.profile.envelope_fraction * (avail - hold) * rg / self.p.crank_inertia_kgm2(pinion_engaged=True)
+
+        def envelope(omega_rad_s: float) -> float:
+            w = max(omega_rad_s, 0.0)
+            avail = t_max if w <= 0.0 else min(t_max, p_max / (w * rg))
+            hold = c0 + (c1 + c2 * w) * w
+            return frac * (avail - hold) * rg / inertia
+
+        return envelope
 
     def _hold_coefficients(self, temp_C: float) -> tuple[float, float, float]:
         """eq. (42) with the cycle means at zero acceleration is a quadratic in omega >= 0
@@ -998,7 +1019,7 @@ class StartManager:
             if not engaged:  # wait for the pinion before applying torque
                 self._telemetry = ((t, self.phase), {"omega_est_rad_s": w_est})
                 return _command(True, "torque", 0.0, False, 0.0)
-            self._profile = SpeedProfile(self.p.profile, max(w_est, 0.0), w_target, accel_cap=self.acceleration_envelope)
+            self._profile = SpeedProfile(self.p.profile, max(w_est, 0.0), w_target, accel_cap=self._envelope())
             self._tau_profile = 0.0
         # Profile clock: slows when the engine lags (torque or current limited), stops at 2x.
         w_des_now, _ = self._profile(self._tau_profile)

@@ -48,6 +48,7 @@ def test_every_call_site_in_the_closed_loop_gives_every_field_in_order(monkeypat
         "CrankEstimate",
         "AdaptiveStep",
         "PidOutput",
+        "InverseModelTerms",
         "EngineCommand",
     }
     assert expected <= set(seen), sorted(seen)
