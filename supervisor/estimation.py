@@ -120,6 +120,9 @@ class CrankKalman:
         self._dt_cached = math.nan
         self._F = np.eye(3)
         self._Q_unit = np.zeros((3, 3))
+        self._Q = np.zeros((3, 3))
+        self._z1, self._r1 = np.zeros(1), np.zeros((1, 1))
+        self._z2, self._r2 = np.zeros(2), np.zeros((2, 2))
         self.reset()
 
     def reset(self) -> None:
@@ -202,7 +205,8 @@ class CrankKalman:
         # Compression pulses are periodic in angle, so the jerk they cause grows
         # with speed: jerk PSD scales with |omega| (stationary in the angle domain).
         w_abs = max(abs(float(kf.x[1])), self.s.jerk_psd_speed_floor_rad_s)
-        kf.Q = self._Q_unit * (self.s.jerk_psd_rad2_per_s5 * w_abs / self.s.jerk_psd_reference_speed_rad_s)
+        np.multiply(self._Q_unit, self.s.jerk_psd_rad2_per_s5 * w_abs / self.s.jerk_psd_reference_speed_rad_s, out=self._Q)
+        kf.Q = self._Q
         kf.predict()
         th_pred = float(kf.x[0])
         z_u = z + _CYCLE * round((th_pred - z) / _CYCLE)  # 720 deg unwrap against the prediction
@@ -233,15 +237,17 @@ class CrankKalman:
         if self.s.fuse_bus_speed and speed_hint_rpm is not None and math.isfinite(speed_hint_rpm):
             sd = self.s.speed_meas_std_rpm * math.pi / 30.0
             z_speed, r_speed = speed_hint_rpm * math.pi / 30.0, sd * sd
+        # (z and R in buffers refilled each step: filterpy reads R and keeps its own copy of z)
         if z_angle is not None and z_speed is not None:
             kf.dim_z = 2  # filterpy checks z against dim_z
-            kf.update(np.array([z_angle, z_speed]), R=np.array([[r_angle, 0.0], [0.0, r_speed]]), H=_H_BOTH)
-        elif z_angle is not None:
+            z2, r2 = self._z2, self._r2
+            z2[0], z2[1], r2[0, 0], r2[1, 1] = z_angle, z_speed, r_angle, r_speed
+            kf.update(z2, R=r2, H=_H_BOTH)
+        elif z_angle is not None or z_speed is not None:
             kf.dim_z = 1
-            kf.update(np.array([z_angle]), R=np.array([[r_angle]]), H=_H_ANGLE)
-        elif z_speed is not None:
-            kf.dim_z = 1
-            kf.update(np.array([z_speed]), R=np.array([[r_speed]]), H=_H_SPEED)
+            z1, r1 = self._z1, self._r1
+            z1[0], r1[0, 0] = (z_angle, r_angle) if z_angle is not None else (z_speed, r_speed)
+            kf.update(z1, R=r1, H=_H_ANGLE if z_angle is not None else _H_SPEED)
         # The crank does not turn backwards under the starter or combustion:
         # project the state onto omega >= 0 (constrained KF by estimate projection).
         if kf.x[1] < 0.0:
