@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any, Literal
@@ -597,20 +597,61 @@ class SpeedProfile:
         dw = max(w_target - w0, 0.0)
         tj = design.jerk_time_s
         a = design.accel_max_rad_s2 if tj <= 0.0 else min(design.accel_max_rad_s2, dw / tj if tj > 0 else math.inf)
-        self.a, self.tj = a, tj
-        self.duration_s = 0.0 if dw == 0.0 else dw / a + tj
+        self.tj = tj
+        self._a, self._T = a, (0.0 if dw == 0.0 else dw / a + tj)
         self._grid: tuple[list[float], list[float], list[float]] | None = None
+        self._steps: Iterator[None] | None = None
+        self._error: str | None = None
         if accel_cap is not None and dw > 0.0:
-            self._grid = self._integrate(design, accel_cap, grid_s)
-            self.duration_s = self._grid[0][-1]
-            self.a = max(self._grid[2])
+            c = accel_cap(w_target)  # the usual way a start is infeasible, found now rather than mid-crank
+            if c <= 0.0:
+                raise ValueError(f"speed profile: the starter cannot accelerate the crank at {w_target / _RPM:.0f} rpm (envelope {c:.1f} rad/s^2)")
+            self._grid = ([0.0], [w0], [0.0])
+            self._steps = self._integrate(design, accel_cap, grid_s)
 
-    def _integrate(self, design: ProfileDesign, cap: Callable[[float], float], h: float) -> tuple[list[float], list[float], list[float]]:
+    @property
+    def duration_s(self) -> float:
+        """Profile time at which the target is reached [s]."""
+        if self._grid is None:
+            return self._T
+        self._extend(math.inf)
+        return self._grid[0][-1]
+
+    @property
+    def a(self) -> float:
+        """Peak acceleration of the profile [rad/s^2]."""
+        if self._grid is None:
+            return self._a
+        self._extend(math.inf)
+        return max(self._grid[2])
+
+    def _extend(self, n_points: float) -> None:
+        """Integrate the envelope profile until it has ``n_points`` grid points or is complete.
+
+        The grid is integrated as the profile clock reaches it (~2 points per control
+        period), not all at once: the whole ~1000-point integration took ~1 ms inside the
+        one control period in which the pinion meshes - a deadline overrun on a slower
+        gateway.  Same grid, same values either way."""
+        if self._error is not None:
+            raise ValueError(self._error)
+        steps, ts = self._steps, self._grid[0]  # type: ignore[index]
+        if steps is None:
+            return
+        try:
+            while len(ts) < n_points:
+                if next(steps, False) is False:
+                    self._steps = None
+                    return
+        except ValueError as exc:  # the profile cannot go on: every later call says so too
+            self._error, self._steps = str(exc), None
+            raise
+
+    def _integrate(self, design: ProfileDesign, cap: Callable[[float], float], h: float) -> Iterator[None]:
+        """Append grid points to ``self._grid``, one per ``next()``."""
         a_max = design.accel_max_rad_s2
         j = a_max / design.jerk_time_s if design.jerk_time_s > 0.0 else math.inf
-        ts, ws, as_ = [0.0], [self.w0], [0.0]
+        ts, ws, as_ = self._grid  # type: ignore[misc]
         w, acc, t = self.w0, 0.0, 0.0
-        # (built inside one control period: the loop's constants and methods bound once)
         wf, jh, j2, finite_j, sqrt = self.wf, j * h, 2.0 * j, math.isfinite(j), math.sqrt
         add_t, add_w, add_a = ts.append, ws.append, as_.append
         while wf - w > 1e-9:
@@ -635,21 +676,30 @@ class SpeedProfile:
             add_a(acc)
             if t > 60.0:
                 raise ValueError("speed profile: no arrival within 60 s")
-        return ts, ws, as_
+            yield None
 
     def __call__(self, tau: float) -> tuple[float, float]:
-        """(desired speed, desired acceleration) at profile time ``tau`` [s]."""
-        a, tj, T = self.a, self.tj, self.duration_s
+        """(desired speed, desired acceleration) at profile time ``tau`` [s].
+
+        Raises ValueError when the envelope profile cannot go on (the starter cannot
+        accelerate the crank at some speed, or no arrival within 60 s)."""
+        if self._grid is not None:
+            if tau <= 0.0:
+                return self.w0, 0.0
+            ts, ws, as_ = self._grid
+            self._extend(2)
+            h = ts[1]
+            self._extend(int(min(tau, 120.0) / h) + 3)  # the points around tau and one more
+            if self._steps is None and tau >= ts[-1]:
+                return self.wf, 0.0
+            k = min(int(tau / h), len(ts) - 2)
+            f = min((tau - ts[k]) / (ts[k + 1] - ts[k]), 1.0)
+            return ws[k] + f * (ws[k + 1] - ws[k]), as_[k] + f * (as_[k + 1] - as_[k])
+        a, tj, T = self._a, self.tj, self._T
         if tau <= 0.0 or T == 0.0:
             return (self.w0 if T > 0.0 else self.wf), 0.0
         if tau >= T:
             return self.wf, 0.0
-        if self._grid is not None:
-            ts, ws, as_ = self._grid
-            h = ts[1]
-            k = min(int(tau / h), len(ts) - 2)
-            f = min((tau - ts[k]) / (ts[k + 1] - ts[k]), 1.0)
-            return ws[k] + f * (ws[k + 1] - ws[k]), as_[k] + f * (as_[k + 1] - as_[k])
         if tj <= 0.0:
             return self.w0 + a * tau, a
         if tau < tj:
@@ -1019,16 +1069,22 @@ class StartManager:
             if not engaged:  # wait for the pinion before applying torque
                 self._telemetry = ((t, self.phase), {"omega_est_rad_s": w_est})
                 return _command(True, "torque", 0.0, False, 0.0)
-            self._profile = SpeedProfile(self.p.profile, max(w_est, 0.0), w_target, accel_cap=self._envelope())
-            self._tau_profile = 0.0
-        # Profile clock: slows when the engine lags (torque or current limited), stops at 2x.
-        w_des_now, _ = self._profile(self._tau_profile)
-        lag = (w_des_now - w_est) / _RPM
-        hold = self.p.profile.hold_error_rpm
-        # (feed-forward alone has nothing to catch up with, so its profile never waits)
-        rate = min(max(2.0 - lag / hold, 0.0), 1.0) if self.method != "inverse-only" else 1.0
-        self._tau_profile += rate * dt
-        w_des, a_des = self._profile(self._tau_profile)
+        try:  # an envelope the starter cannot meet fails the start (to the safe side), never the supervisor
+            if self._profile is None:
+                self._profile = SpeedProfile(self.p.profile, max(w_est, 0.0), w_target, accel_cap=self._envelope())
+                self._tau_profile = 0.0
+            # Profile clock: slows when the engine lags (torque or current limited), stops at 2x.
+            w_des_now, _ = self._profile(self._tau_profile)
+            lag = (w_des_now - w_est) / _RPM
+            hold = self.p.profile.hold_error_rpm
+            # (feed-forward alone has nothing to catch up with, so its profile never waits)
+            rate = min(max(2.0 - lag / hold, 0.0), 1.0) if self.method != "inverse-only" else 1.0
+            self._tau_profile += rate * dt
+            w_des, a_des = self._profile(self._tau_profile)
+        except ValueError as exc:
+            self._fail(str(exc), t)
+            self._telemetry = ((t, self.phase), {"omega_est_rad_s": w_est})
+            return _STOP
         a_des *= rate
 
         # Handover: entered after band_hold_s in the band, ends when the ramp is done.

@@ -174,6 +174,41 @@ def test_envelope_profile_stays_inside_the_motor_envelope() -> None:
     assert sm.acceleration_envelope(wt) == pytest.approx(expect, rel=1e-9)
 
 
+def test_envelope_profile_is_integrated_as_its_clock_reaches_it() -> None:
+    """A few grid points per control period, not the whole ~1000-point integration in the period
+    the pinion meshes; in any order of evaluation the values are exactly those of the whole grid."""
+    sm = StartManager(P, "proposed")
+
+    def profile() -> SpeedProfile:
+        return SpeedProfile(P.profile, 0.0, P.target_idle_rad_s, accel_cap=sm.acceleration_envelope)
+
+    whole = profile()
+    T = whole.duration_s  # integrates all of it
+    n_all = len(whole._grid[0])
+    assert n_all > 500
+    lazy = profile()
+    assert len(lazy._grid[0]) == 1
+    lazy(0.002)
+    assert len(lazy._grid[0]) <= 6
+    rng = np.random.default_rng(0)
+    taus = np.concatenate([np.arange(0.0, T + 0.01, 0.002), rng.uniform(-0.1, T + 0.1, 500)])
+    for tau in taus:
+        assert lazy(tau) == whole(tau)
+    shuffled = profile()
+    for tau in rng.permutation(taus):
+        assert shuffled(tau) == whole(tau)
+    assert lazy.duration_s == T and lazy.a == whole.a and len(lazy._grid[0]) == n_all
+
+
+def test_a_starter_too_weak_for_the_envelope_fails_the_start_not_the_supervisor() -> None:
+    weak = dataclasses.replace(P, starter=dataclasses.replace(P.starter, torque_max_Nm=0.5))
+    sm = StartManager(weak, "proposed")
+    sm.begin(0.0)
+    c = sm.update(_meas(0.002, 0.0, sol=True))
+    assert sm.phase == "failed" and "cannot accelerate the crank" in sm.reason
+    assert c == EngineCommand.stop() and sm.update(_meas(0.004, 0.0, sol=True)) == EngineCommand.stop()
+
+
 def test_compression_feed_forward_is_scaled_not_clipped() -> None:
     """The pulse part of eq. (42) is scaled to the headroom: the command stays inside [0, limit] without clipping."""
     sm = StartManager(P, "inverse-only")
