@@ -684,10 +684,12 @@ class SpeedProfile:
         Raises ValueError when the envelope profile cannot go on (the starter cannot
         accelerate the crank at some speed, or no arrival within 60 s)."""
         if self._grid is not None:
-            if tau <= 0.0:
-                return self.w0, 0.0
             ts, ws, as_ = self._grid
             self._extend(2)
+            if len(ts) < 2:  # complete at its first point (w0 within 1e-9 rad/s of the target): no rise
+                return self.wf, 0.0
+            if tau <= 0.0:
+                return self.w0, 0.0
             h = ts[1]
             self._extend(int(min(tau, 120.0) / h) + 3)  # the points around tau and one more
             if self._steps is None and tau >= ts[-1]:

@@ -198,6 +198,9 @@ def test_envelope_profile_is_integrated_as_its_clock_reaches_it() -> None:
     for tau in rng.permutation(taus):
         assert shuffled(tau) == whole(tau)
     assert lazy.duration_s == T and lazy.a == whole.a and len(lazy._grid[0]) == n_all
+    wt = P.target_idle_rad_s  # within the integration's 1e-9 rad/s of the target: no rise at all
+    none = SpeedProfile(P.profile, wt - 5e-10, wt, accel_cap=sm.acceleration_envelope)
+    assert [none(x) for x in (-1.0, 0.0, 0.5)] == [(wt, 0.0)] * 3 and none.duration_s == 0.0 and none.a == 0.0
 
 
 def test_a_starter_too_weak_for_the_envelope_fails_the_start_not_the_supervisor() -> None:
