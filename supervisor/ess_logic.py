@@ -223,7 +223,7 @@ def _finite(inp: EssInputs) -> bool:
     try:  # the common case in one step: a finite sum means every term is finite
         if math.isfinite(sum(values)):
             return True
-    except (TypeError, OverflowError):
+    except Exception:  # noqa: BLE001 - a non-number, an int too large, a numpy overflow warning raised as error
         pass
     isfinite = math.isfinite  # the exact test (the sum also overflows for huge finite values)
     return all(isfinite(x) for x in values if isinstance(x, float))

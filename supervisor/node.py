@@ -250,7 +250,6 @@ class SupervisorNode:
         op = self._signals("PLANT_OPERATOR")
         if op is not self._op_signals:
             g = op.get
-            self._op_signals = op
             self._op_inputs = (
                 int(_num(g("KeySwitch"), 0.0)),
                 _num(g("JoyLeftX"), 0.0),
@@ -262,6 +261,7 @@ class SupervisorNode:
                 bool(g("LockLever")),
                 bool(g("SeatSwitch")),
             )
+            self._op_signals = op  # (only once converted: a frame that cannot be is tried again)
         return self._op_inputs
 
     def tick(self, now_s: float | None = None) -> list[can.Message]:

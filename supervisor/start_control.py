@@ -642,8 +642,9 @@ class SpeedProfile:
                 if next(steps, False) is False:
                     self._steps = None
                     return
-        except ValueError as exc:  # the profile cannot go on: every later call says so too
-            self._error, self._steps = str(exc), None
+        except BaseException as exc:  # the profile cannot go on: every later call says so too
+            self._error = str(exc) if isinstance(exc, ValueError) else f"speed profile: envelope failed ({exc!r})"
+            self._steps = None  # (a truncated grid must never pass for a complete one)
             raise
 
     def _integrate(self, design: ProfileDesign, cap: Callable[[float], float], h: float) -> Iterator[None]:
@@ -690,6 +691,8 @@ class SpeedProfile:
                 return self.wf, 0.0
             if tau <= 0.0:
                 return self.w0, 0.0
+            if tau != tau:
+                raise ValueError("speed profile: profile time is not a number (speed estimate not finite)")
             h = ts[1]
             self._extend(int(min(tau, 120.0) / h) + 3)  # the points around tau and one more
             if self._steps is None and tau >= ts[-1]:

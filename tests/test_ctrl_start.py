@@ -203,6 +203,26 @@ def test_envelope_profile_is_integrated_as_its_clock_reaches_it() -> None:
     assert [none(x) for x in (-1.0, 0.0, 0.5)] == [(wt, 0.0)] * 3 and none.duration_s == 0.0 and none.a == 0.0
 
 
+def test_a_profile_that_cannot_go_on_never_passes_for_a_complete_one() -> None:
+    """An envelope that fails part-way (any exception) keeps failing; a NaN clock is named."""
+    sm = StartManager(P, "proposed")
+
+    def cap(w: float) -> float:
+        if 30.0 < w < 80.0:
+            raise ZeroDivisionError("bad envelope")
+        return sm.acceleration_envelope(w)
+
+    prof = SpeedProfile(P.profile, 0.0, P.target_idle_rad_s, accel_cap=cap)
+    with pytest.raises(ZeroDivisionError):
+        prof(2.0)
+    for call in (lambda: prof(1.0), lambda: prof.duration_s):
+        with pytest.raises(ValueError, match="envelope failed"):
+            call()
+    ok = SpeedProfile(P.profile, 0.0, P.target_idle_rad_s, accel_cap=sm.acceleration_envelope)
+    with pytest.raises(ValueError, match="profile time is not a number"):
+        ok(math.nan)
+
+
 def test_a_starter_too_weak_for_the_envelope_fails_the_start_not_the_supervisor() -> None:
     weak = dataclasses.replace(P, starter=dataclasses.replace(P.starter, torque_max_Nm=0.5))
     sm = StartManager(weak, "proposed")
