@@ -121,10 +121,10 @@ def write_json(path: str | Path, obj: Any) -> None:
         json.dump(obj, fh)
 
 
-def rss_kB() -> int:
-    """Resident set size of this process (``VmRSS`` of /proc/self/status)."""
+def rss_kB(pid: int | None = None) -> int:
+    """Resident set size of process ``pid`` (default this one): ``VmRSS`` of /proc/PID/status, -1 if unreadable."""
     try:
-        with open("/proc/self/status") as fh:
+        with open(f"/proc/{'self' if pid is None else pid}/status") as fh:
             for line in fh:
                 if line.startswith("VmRSS:"):
                     return int(line.split()[1])

@@ -470,12 +470,7 @@ class Fitter:
         specs = [s for s, k in zip(specs, keep) if k]
         screening = {"labels": [s.label for s in stage.candidates], "correlation": _corr(J).tolist()}
         while True:
-            pool = self._pool(exps, stage, specs, fixed)
-            try:
-                est, C, cost, nfev = self._solve(stage, pool, specs, fixed)
-            finally:
-                if pool is not None:
-                    pool.shutdown()
+            est, C, cost, nfev = self._solve_pooled(exps, stage, specs, fixed)
             bad = [e for e in est if e.resolution > MAX_RESOLUTION]
             if not bad:
                 break
@@ -507,12 +502,7 @@ class Fitter:
                 specs = [s for s in specs if s.key not in {e.key for e in lumped}]
                 est, C = [], np.zeros((0, 0))
                 if specs:
-                    pool = self._pool(exps, stage, specs, fixed)
-                    try:
-                        est, C, cost, nfev = self._solve(stage, pool, specs, fixed)
-                    finally:
-                        if pool is not None:
-                            pool.shutdown()
+                    est, C, cost, nfev = self._solve_pooled(exps, stage, specs, fixed)
                     for e in est:  # from the first pass (the refit is not repeated for the smaller set)
                         e.sensitivity = sens[e.key]
         if truth is not None:
@@ -541,17 +531,23 @@ class Fitter:
                     continue
                 moved = dict(sol)
                 moved[key] = v
-                pool = self._pool(exps, stage, specs, moved)
-                try:
-                    est2, _, _, _ = self._solve(stage, pool, specs, moved, budget=NUISANCE_BUDGET, errors=False)
-                finally:
-                    if pool is not None:
-                        pool.shutdown()
+                est2, _, _, _ = self._solve_pooled(exps, stage, specs, moved, budget=NUISANCE_BUDGET, errors=False)
                 for e, e2 in zip(est, est2):
                     d = e2.value / e.value - 1.0 if e.value else math.inf
                     if key not in e.sensitivity or abs(d) > abs(e.sensitivity[key]):
                         e.sensitivity[key] = d
                 log.info("stage %s: %s %+.0f %% -> %s", stage.name, key, 100 * (v / v0 - 1), ", ".join(f"{e.label} {100 * (e2.value / e.value - 1):+.1f} %" for e, e2 in zip(est, est2)))
+
+    def _solve_pooled(
+        self, exps: Sequence[Experiment], stage: Stage, specs: list[ParamSpec], fixed: dict[str, float], **kw: Any
+    ) -> tuple[list[Estimate], np.ndarray, float, int]:
+        """:meth:`_solve` with a worker pool set up for these parameters and shut down after."""
+        pool = self._pool(exps, stage, specs, fixed)
+        try:
+            return self._solve(stage, pool, specs, fixed, **kw)
+        finally:
+            if pool is not None:
+                pool.shutdown()
 
     def _solve(
         self, stage: Stage, pool: ProcessPoolExecutor | None, specs: list[ParamSpec], fixed: dict[str, float], budget: int = 30, errors: bool = True

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from ess.errors import UserError
+from ess.proc import rss_kB
 
 log = logging.getLogger(__name__)
 
@@ -140,17 +141,6 @@ class PairResult:
     supervisor_log: str = ""
 
 
-def _rss_of(pid: int) -> int:
-    try:
-        with open(f"/proc/{pid}/status") as fh:
-            for line in fh:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1])
-    except OSError:
-        pass
-    return -1
-
-
 def run_pair(
     plant_args: Sequence[str],
     supervisor_args: Sequence[str],
@@ -192,7 +182,7 @@ def run_pair(
             if time.monotonic() - t0 > timeout_s:
                 raise TimeoutError(f"plant process did not finish within {timeout_s:g} s")
             if rss_every_s and time.monotonic() >= next_rss:
-                rss.append((time.monotonic() - t0, _rss_of(sup.pid)))
+                rss.append((time.monotonic() - t0, rss_kB(sup.pid)))
                 next_rss += rss_every_s
             time.sleep(0.05)
         if sup.poll() is None:
