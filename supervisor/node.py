@@ -398,6 +398,7 @@ class SupervisorNode:
                 "start_phase": self.start.phase,
                 "ess_enabled": self.ess_enabled,
                 "last_crank_min_voltage_V": self._crank_min_V,
+                "id_conflict": False,  # identifier-conflict detection arrives with issue 15
             },
         )
         if not self._adopted:

@@ -24,7 +24,10 @@ class EssInputs:
     ``soc_estimate``: the supervisor's estimate, never the plant's truth.
     ``start_phase``: from the start manager.  ``inputs_stale`` /
     ``inputs_invalid``: from the receive monitor (timeouts, counters, CRCs,
-    plausibility).
+    plausibility).  ``id_conflict``: from the node - a frame with an identifier
+    only this node transmits arrived that was not its own transmission, within
+    the configured hold time (issue 15: the controller keeps the starter off and
+    freezes its stop/restart decisions while it is set).
     """
 
     t_s: float
@@ -39,6 +42,7 @@ class EssInputs:
     start_phase: StartPhase
     ess_enabled: bool
     last_crank_min_voltage_V: float = math.inf  # lowest battery voltage of the last crank (inf: no crank yet)
+    id_conflict: bool = False  # an identifier conflict is active (set by the node, issue 15)
 
 
 @dataclass(frozen=True)
