@@ -138,14 +138,14 @@ class BamSender:
         self._frames = []
 
     def poll(self, now: float) -> list[Frame]:
-        """The frames due by ``now``: at most one per poll, so a caller polling each control step
-        cannot send two packets of one session closer than ``spacing_s``."""
+        """The frame due by ``now`` (at most one per call): no two frames of this sender's BAMs,
+        of one session or of two in a row, go closer than ``spacing_s``."""
         if not self._frames:
             if not self._queue:
                 return []
             p = self._queue.popleft()
             self._frames = bam_frames(p.pgn, p.data, p.sa)
-            self._next_t = now
+            self._next_t = max(self._next_t, now)  # the next session's TP.CM keeps the spacing too
             self.sent_sessions += 1
         if now < self._next_t:
             return []
