@@ -1,0 +1,35 @@
+"""Receive J1939 messages through the Linux kernel's own J1939 stack (AF_CAN, CAN_J1939 socket,
+promiscuous): the kernel reassembles TP.BAM/CMDT itself.  One JSON line per message.
+
+    python j1939_kernel_rx.py vcan0 SECONDS > rx.jsonl
+"""
+
+from __future__ import annotations
+
+import json
+import select
+import socket
+import sys
+import time
+
+
+def main() -> int:
+    iface, seconds = sys.argv[1], float(sys.argv[2])
+    s = socket.socket(socket.AF_CAN, socket.SOCK_DGRAM, socket.CAN_J1939)
+    s.setsockopt(socket.SOL_CAN_J1939, socket.SO_J1939_PROMISC, 1)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
+    s.bind((iface, socket.J1939_NO_NAME, socket.J1939_NO_PGN, socket.J1939_NO_ADDR))
+    end = time.monotonic() + seconds
+    while (left := end - time.monotonic()) > 0:
+        r, _w, _x = select.select([s], [], [], left)
+        if not r:
+            continue
+        data, addr = s.recvfrom(2048)
+        _ifname, name, pgn, sa = addr
+        print(json.dumps({"t": time.monotonic(), "pgn": pgn, "sa": sa, "name": name, "data": data.hex()}), flush=True)
+    s.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
