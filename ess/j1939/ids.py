@@ -13,7 +13,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 __all__ = [
-    "Frame", "J1939Id", "GLOBAL", "NULL", "make_id", "parse_id", "is_pdu1", "pgn_of",
+    "Frame", "J1939Id", "GLOBAL", "NULL", "make_id", "parse_id", "is_pdu1", "pgn_of", "with_source",
     "PGN_REQUEST", "PGN_ACK", "PGN_ADDRESS_CLAIMED", "PGN_TP_CM", "PGN_TP_DT",
     "PGN_SOFT", "PGN_CI", "PGN_DM1", "PGN_DM2", "PGN_DM3", "PGN_DM11",
 ]
@@ -80,6 +80,14 @@ def parse_id(can_id: int) -> J1939Id:
     if pf < 240:
         return J1939Id(priority, (dp << 16) | (pf << 8), ps, can_id & 0xFF)
     return J1939Id(priority, (dp << 16) | (pf << 8) | ps, GLOBAL, can_id & 0xFF)
+
+
+def with_source(can_id: int, sa: int) -> int:
+    """``can_id`` from source address ``sa``: how a node sends its DBC messages from the claimed
+    address, and how a receive path expects a peer's DBC message at the peer's claimed address."""
+    if not 0 <= sa <= 0xFF:
+        raise ValueError(f"source address {sa} outside 0..255")
+    return (can_id & 0x1FFFFF00) | sa
 
 
 def pgn_of(can_id: int) -> int:

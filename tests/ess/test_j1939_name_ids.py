@@ -7,7 +7,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from ess.j1939 import GLOBAL, Name, is_pdu1, make_id, parse_id
-from ess.j1939.ids import PGN_ADDRESS_CLAIMED, PGN_DM1, PGN_REQUEST, PGN_TP_CM
+from ess.j1939.ids import PGN_ADDRESS_CLAIMED, PGN_DM1, PGN_REQUEST, PGN_TP_CM, with_source
 
 names = st.builds(
     Name,
@@ -85,3 +85,11 @@ def test_identifier_round_trip(prio: int, pgn: int, sa: int, da: int) -> None:
         assert parse_id(make_id(prio, pgn, sa, da)) == (prio, pgn, da, sa)
     else:
         assert parse_id(make_id(prio, pgn, sa, da)) == (prio, pgn, GLOBAL, sa)
+
+
+def test_with_source_moves_a_dbc_identifier_to_a_claimed_address() -> None:
+    sup_status = 0x98FF2127  # SUP_ESS_STATUS as the DBC lists it (EFF flag set), from 0x27
+    assert with_source(sup_status, 0x80) == 0x18FF2180
+    assert parse_id(with_source(sup_status, 0x80))[:3] == parse_id(sup_status)[:3]
+    with pytest.raises(ValueError):
+        with_source(sup_status, 256)

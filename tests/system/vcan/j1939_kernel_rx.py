@@ -16,7 +16,10 @@ import time
 def main() -> int:
     iface, seconds = sys.argv[1], float(sys.argv[2])
     s = socket.socket(socket.AF_CAN, socket.SOCK_DGRAM, socket.CAN_J1939)
-    s.setsockopt(socket.SOL_CAN_J1939, socket.SO_J1939_PROMISC, 1)
+    # Python names CAN_J1939 and J1939_NO_* but not every option: linux/can.h SOL_CAN_BASE 100 + CAN_J1939 7,
+    # linux/can/j1939.h SO_J1939_PROMISC 2
+    sol = getattr(socket, "SOL_CAN_J1939", 100 + socket.CAN_J1939)
+    s.setsockopt(sol, getattr(socket, "SO_J1939_PROMISC", 2), 1)
     s.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
     s.bind((iface, socket.J1939_NO_NAME, socket.J1939_NO_PGN, socket.J1939_NO_ADDR))
     end = time.monotonic() + seconds
