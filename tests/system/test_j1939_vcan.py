@@ -66,7 +66,7 @@ def test_kernel_j1939_and_can_utils_interoperate_with_the_supervisors_stack(tmp_
         ]  # fmt: skip
         r = subprocess.run(cmd, timeout=900, capture_output=True, text=True, env=env)
         (tmp_path / "vng.log").write_text(r.stdout + r.stderr)
-        assert (out / "rc").exists(), f"the VM did not run the script:\n{(r.stdout + r.stderr)[-3000:]}"
+        assert (out / "rc").exists(), f"the VM did not run the script (vng exit {r.returncode}):\n{(r.stdout + r.stderr)[-3000:]}"
     logs = {n: (out / n).read_text()[-2000:] for n in ("setup.log", "node_dm1.log", "node_acd.log", "kernel_rx.err", "j1939acd.log") if (out / n).exists()}
     assert (out / "rc").read_text().split() == ["0"], logs
     p = params()

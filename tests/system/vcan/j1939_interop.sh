@@ -6,7 +6,8 @@
 #  3. j1939acd claiming the supervisor's address with a higher-priority NAME makes it move.
 #   sh tests/system/vcan/j1939_interop.sh OUTDIR PYTHON
 # The VM is ~20 times slower than the host: each step waits for the node's "ready" file (its
-# address claim stands) instead of sleeping a guessed time.
+# address claim stands) instead of sleeping a guessed time, and the node runs 10 s after that
+# (cansend itself can take seconds to start in the VM).
 set -u
 OUT=$1
 PY=$2
@@ -31,12 +32,12 @@ wait_for() {  # wait_for FILE SECONDS
 
 candump -L vcan0 > "$OUT/candump.log" &
 CD=$!
-"$PY" "$HERE/j1939_kernel_rx.py" vcan0 600 > "$OUT/kernel_rx.jsonl" 2> "$OUT/kernel_rx.err" &
+"$PY" "$HERE/j1939_kernel_rx.py" vcan0 600 "$OUT/stop" > "$OUT/kernel_rx.jsonl" 2> "$OUT/kernel_rx.err" &
 RX=$!
 RC=0
 
 # 1 + 2: three DTCs active (DM1 by BAM); a request for SOFT (65242) and one for engine hours (65253)
-"$PY" "$HERE/j1939_node.py" vcan0 --seconds 3 --faults starter_lockout,battery_low_at_crank,et1_stale \
+"$PY" "$HERE/j1939_node.py" vcan0 --seconds 10 --faults starter_lockout,battery_low_at_crank,et1_stale \
   --ready "$OUT/ready1" --json "$OUT/node_dm1.json" > "$OUT/node_dm1.log" 2>&1 &
 NODE=$!
 if wait_for "$OUT/ready1" 180; then
@@ -61,7 +62,8 @@ fi
 wait $NODE || RC=16
 [ -n "$ACD" ] && kill $ACD 2>/dev/null
 sleep 0.5
-kill $RX 2>/dev/null
+touch "$OUT/stop"
+wait $RX || RC=17
 kill -INT $CD
 wait $CD 2>/dev/null
 echo "$RC" > "$OUT/rc"
