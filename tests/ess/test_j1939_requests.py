@@ -185,3 +185,16 @@ def test_dtcs_survive_a_restart_through_the_stores_plain_form() -> None:
         after.store.restore({"active": []})
     with pytest.raises(KeyError, match="bogus"):
         after.set_faults({"bogus"}, 0.0)
+
+
+def test_a_request_arriving_while_a_dm1_bam_is_under_way_is_still_answered_within_200_ms() -> None:
+    """One BAM per sender at a time (J1939-21): the answer waits for the DM1's packets, 50 ms apart."""
+    s, bus = claimed()
+    s.set_faults({"starter_lockout", "battery_low_at_crank", "et1_stale", "eec1_stale"}, bus.t)  # 18 bytes: 3 packets
+    bus.run(0.002)
+    t = bus.t
+    bus.put([request_frame(PGN_SOFT, TOOL, 39)], "tool", t)
+    bus.run(0.5)
+    (t_soft, d), = payloads(bus, PGN_SOFT, t)
+    assert d == P.supervisor.soft_payload()
+    assert 0.1 < t_soft - t <= LIMIT_S  # after the DM1's three packets, inside 200 ms
