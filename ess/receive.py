@@ -4,9 +4,36 @@
 not a 29-bit data frame, its DLC differs from the DBC (``allow_excess=False`` in cantools'
 terms), its E2E CRC is wrong (:func:`ess.e2e.compile_e2e_crc`, through
 :meth:`ess.messages.MessageCodec.check_and_decode`), its counter repeats or jumps by more than
-``max_counter_delta``, or any signal lies outside the DBC's [minimum, maximum] (J1939 "not
-available" raw values fall outside too).  Every rejection is counted per message and per
-reason and nothing raises out of :meth:`Receiver.receive`.
+``max_counter_delta``, it is a CAN FD frame (the DBC is classical CAN), or any signal lies
+outside the DBC's [minimum, maximum] (J1939 "not available" raw values fall outside too).  Every
+rejection is counted per message and per reason and nothing raises out of
+:meth:`Receiver.receive`.
+
+Hostile traffic (issue 15):
+
+* *Counter state.*  A rejected frame never moves the counter state the next genuine frame is
+  checked against.  The resynchronisation rule: the receiver follows a second, candidate chain
+  of the rejected frames' counters; once ``counter_resync_frames`` frames in a row are consistent
+  with each other (each advancing by 1 .. ``max_counter_delta``) but not with the accepted
+  state, the last of them is accepted and becomes the state (a sender that restarted, or a run
+  of lost frames longer than the delta allows).  One foreign frame therefore costs no genuine one.
+* *Counter-fault rate.*  Counter faults (repeat, jump) are rated per message in a sliding window:
+  the ``counter_fault_limit``-th within ``counter_fault_window_s`` makes the message *untrusted*
+  (as a panda-style rx check drops a stream's authority).  Its frames are then still checked (a
+  counter fault extends the time) but rejected as ``untrusted`` until the message has been free of
+  counter faults for ``untrusted_clean_s``; :meth:`Receiver.untrusted` names them, and the nodes
+  treat them as stale.  A forger answering each genuine frame with its own (counter + 1, valid
+  CRC) causes one counter fault per period, so the stream is untrusted after that many periods.
+* *Own identifiers.*  A receiver built with ``own_sender`` knows the identifiers only that node
+  transmits (the DBC's transmitter of each message).  :meth:`Receiver.sent` records what the node
+  sends; a received frame with an own identifier is the node's own echo when the interface flags
+  it as sent (python-can ``is_rx=False``) or its payload (counter and CRC included) equals one of
+  the last sends of that identifier - else it is an *identifier conflict*: another sender on the
+  bus uses this node's identifier.  Conflicts are counted (reason ``id_conflict``), logged in
+  words, and :meth:`Receiver.conflict` is true until ``id_conflict_hold_s`` after the last one.
+
+Time: the rate windows and hold times run on the ``now`` the node passes to
+:meth:`Receiver.receive` (its own time base), or else on the frame's timestamp.
 
 :class:`ReceiveMonitor` gives each expected message its DBC cycle time and marks it stale once
 ``stale_after_periods`` periods pass without an accepted frame.  Time is always the frame
@@ -17,7 +44,9 @@ timestamps passed in; nothing here reads a clock.  The settings are ``config/bus
 from __future__ import annotations
 
 import logging
+import math
 from collections import Counter as _Counter
+from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,8 +67,15 @@ REASONS: tuple[str, ...] = (
     "bad_crc",
     "counter_repeat",  # same counter as the last accepted frame
     "counter_jump",  # counter advanced by more than max_counter_delta
+    "fd_frame",  # a CAN FD frame: the DBC is classical CAN
     "implausible",  # a signal outside the DBC's [min, max]
+    "untrusted",  # the message's counter-fault rate is above the limit (see Receiver.untrusted)
+    "id_conflict",  # an identifier only this node transmits, not sent by it
+    "implausible_time",  # rejected by the node: its time signal jumps (Receiver.revoke)
 )
+_COUNTER_FAULTS = ("counter_repeat", "counter_jump")
+#: How many of its last transmissions per identifier a node remembers to recognise its own echoes.
+ECHO_MEMORY = 32
 
 
 @dataclass(frozen=True)
@@ -48,6 +84,11 @@ class MonitorConfig:
 
     stale_after_periods: int = param(1, 100)
     max_counter_delta: int = param(1, 14)
+    counter_resync_frames: int = param(2, 16)
+    counter_fault_limit: int = param(1, 1000)
+    counter_fault_window_s: float = param(0.001, 60.0)
+    untrusted_clean_s: float = param(0.0, 600.0)
+    id_conflict_hold_s: float = param(0.0, 600.0)
 
 
 @dataclass(frozen=True)
@@ -95,27 +136,83 @@ class Receiver:
         two lost frames in a row, as AUTOSAR E2E's MaxDeltaCounter).
     accept
         Optional set of message names this node listens to; other known
-        messages (e.g. its own transmissions echoed back) are ignored quietly
-        and counted as ``ignored``.
+        messages are ignored quietly and counted as ``ignored``.
+    own_sender
+        The DBC node name of this receiver's node (``"PLANT"``, ``"SUPERVISOR"``): frames with
+        its identifiers are its own echoes or identifier conflicts (module docstring).
+    counter_resync_frames, counter_fault_limit, counter_fault_window_s, untrusted_clean_s, id_conflict_hold_s
+        As :class:`MonitorConfig` (``config/bus.toml``).
     """
 
-    def __init__(self, codec: MessageCodec, max_counter_delta: int = 3, accept: Iterable[str] | None = None) -> None:
+    def __init__(
+        self,
+        codec: MessageCodec,
+        max_counter_delta: int = 3,
+        accept: Iterable[str] | None = None,
+        *,
+        own_sender: str | None = None,
+        counter_resync_frames: int = 2,
+        counter_fault_limit: int = 5,
+        counter_fault_window_s: float = 1.0,
+        untrusted_clean_s: float = 1.0,
+        id_conflict_hold_s: float = 1.0,
+    ) -> None:
         self.codec = codec
         self.max_counter_delta = max_counter_delta
         self.accept = frozenset(accept) if accept is not None else None
+        self.resync_frames = max(2, counter_resync_frames)
+        self.fault_limit = counter_fault_limit
+        self.fault_window_s = counter_fault_window_s
+        self.clean_s = untrusted_clean_s
+        self.conflict_hold_s = id_conflict_hold_s
         self._last_counter: dict[str, int] = {}
+        self._prev_counter: dict[str, int | None] = {}  # before the last accepted frame (revoke)
+        self._cand: dict[str, tuple[int, int]] = {}  # candidate chain of rejected counters: (last, length)
+        self._faults: dict[str, deque[float]] = {}
+        self._untrusted_until: dict[str, float] = {}
         self.accepted: _Counter[str] = _Counter()
         self.rejected: _Counter[tuple[str, str]] = _Counter()  # (message name or hex id, reason)
         self.ignored = 0
+        self.resyncs: _Counter[str] = _Counter()
+        self.untrusted_events: _Counter[str] = _Counter()
+        # own identifiers (echo / conflict)
+        self.own_sender = own_sender
+        own = {md.frame_id: md.name for md in codec.by_name.values() if own_sender is not None and md.sender == own_sender}
+        self._own: dict[int, str] = own
+        self._sent: dict[int, deque[bytes]] = {fid: deque(maxlen=ECHO_MEMORY) for fid in own}
+        self.own_echoes = 0
+        self.conflicts: _Counter[str] = _Counter()
+        self.last_conflict_t: float | None = None
+        self._conflict_logged = False
+
+    @classmethod
+    def from_config(cls, codec: MessageCodec, cfg: BusConfig, accept: Iterable[str] | None = None, own_sender: str | None = None) -> Receiver:
+        m = cfg.monitor
+        return cls(
+            codec,
+            m.max_counter_delta,
+            accept,
+            own_sender=own_sender,
+            counter_resync_frames=m.counter_resync_frames,
+            counter_fault_limit=m.counter_fault_limit,
+            counter_fault_window_s=m.counter_fault_window_s,
+            untrusted_clean_s=m.untrusted_clean_s,
+            id_conflict_hold_s=m.id_conflict_hold_s,
+        )
 
     def forget_counters(self) -> None:
         """Check the next frame of every message as the first one ever seen: after a silence in
         which the sender may have restarted, a counter discontinuity is expected, not a fault."""
         self._last_counter.clear()
+        self._cand.clear()
 
     @property
     def rejected_total(self) -> int:
         return sum(self.rejected.values())
+
+    @property
+    def conflicts_total(self) -> int:
+        return sum(self.conflicts.values())
 
     def rejected_by_reason(self) -> dict[str, int]:
         out: dict[str, int] = {}
@@ -123,59 +220,185 @@ class Receiver:
             out[reason] = out.get(reason, 0) + n
         return out
 
+    # ------------------------------------------------------------------ own identifiers
+    def sent(self, frames: Iterable[can.Message]) -> None:
+        """Record frames this node sends (to recognise their echoes)."""
+        sent = self._sent
+        for f in frames:
+            q = sent.get(f.arbitration_id)
+            if q is not None:
+                q.append(bytes(f.data))
+
+    def conflict(self, now: float) -> bool:
+        """An identifier conflict was seen within ``id_conflict_hold_s`` before ``now``."""
+        t = self.last_conflict_t
+        if t is None:
+            return False
+        if now - t <= self.conflict_hold_s:
+            return True
+        if self._conflict_logged:
+            self._conflict_logged = False
+            log.warning("identifier conflict over: no foreign frame with an own identifier for %.3f s", now - t)
+        return False
+
+    def echo(self, msg: can.Message) -> bool:
+        """Whether ``msg`` is this node's own transmission coming back (counted in ``own_echoes``):
+        an own identifier and either the interface's own-message flag (``is_rx=False``) or the
+        payload of one of the last sends of that identifier (each send echoes once).  A bus loop
+        may call it first to keep echoes out of its counts; :meth:`receive` calls it too."""
+        q = self._sent.get(getattr(msg, "arbitration_id", None))  # type: ignore[arg-type]
+        if q is None or not msg.is_extended_id:
+            return False
+        data = bytes(msg.data)
+        if data in q:
+            q.remove(data)
+        elif msg.is_rx is not False:  # not sent by this node as far as anybody can tell
+            return False
+        self.own_echoes += 1
+        return True
+
+    def _own_frame(self, msg: can.Message, fid: int, name: str, ts: float, now: float) -> Rejected | None:
+        """A frame with one of this node's identifiers: its echo (None) or a conflict."""
+        if self.echo(msg):
+            return None
+        self.conflicts[name] += 1
+        self.last_conflict_t = now
+        if not self._conflict_logged:
+            self._conflict_logged = True
+            log.warning(
+                "identifier conflict: a %s frame (0x%X) that this node (%s) did not send - another sender on the bus uses its identifier",
+                name,
+                fid,
+                self.own_sender,
+            )
+        return self._reject("id_conflict", fid, ts, name, "not sent by this node")
+
+    # ------------------------------------------------------------------ counter faults
+    def untrusted(self, now: float) -> frozenset[str]:
+        """The messages whose counter-fault rate made them untrusted at ``now``."""
+        if not self._untrusted_until:
+            return _NOTHING
+        out = [n for n, until in self._untrusted_until.items() if now < until]
+        return frozenset(out) if out else _NOTHING
+
+    def is_untrusted(self, name: str, now: float) -> bool:
+        return now < self._untrusted_until.get(name, -math.inf)
+
+    def _counter_fault(self, name: str, now: float) -> None:
+        q = self._faults.get(name)
+        if q is None:
+            q = self._faults[name] = deque()
+        q.append(now)
+        while now - q[0] > self.fault_window_s:
+            q.popleft()
+        until = self._untrusted_until.get(name)
+        if until is not None and now < until:
+            self._untrusted_until[name] = now + self.clean_s  # still faulty: the clean time starts again
+        elif len(q) >= self.fault_limit:
+            self._untrusted_until[name] = now + self.clean_s
+            self.untrusted_events[name] += 1
+            log.warning(
+                "%s untrusted: %d counter faults within %.3f s (limit %d); its frames are rejected until it is free of them for %.3f s",
+                name,
+                len(q),
+                self.fault_window_s,
+                self.fault_limit,
+                self.clean_s,
+            )
+
+    def revoke(self, decoded: Decoded, reason: str = "implausible_time", detail: str = "") -> Rejected:
+        """The node rejects an accepted frame on what it knows beyond the frame (e.g. a step
+        counter that jumps): counted as rejected, and the counter state is put back as before
+        the frame, so it costs the next genuine frame nothing; its counter starts a candidate
+        chain (a sender that really restarted resynchronises on its next frames)."""
+        name = decoded.name
+        md = self.codec.by_name[name]
+        self.accepted[name] -= 1
+        if md.protected and name in self._prev_counter:
+            prev = self._prev_counter.pop(name)
+            ctr = int(decoded.signals[COUNTER_SIGNAL])
+            if prev is None:
+                self._last_counter.pop(name, None)
+            else:
+                self._last_counter[name] = prev
+            self._cand[name] = (ctr, 1)
+        return self._reject(reason, md.frame_id, decoded.timestamp, name, detail)
+
     def _reject(self, reason: str, frame_id: int, ts: float, name: str | None, detail: str = "") -> Rejected:
         self.rejected[(name or f"0x{frame_id:X}", reason)] += 1
         log.debug("rejected frame 0x%X (%s): %s %s", frame_id, name, reason, detail)
         return Rejected(reason, frame_id, ts, name, detail)
 
-    def receive(self, msg: can.Message) -> Decoded | Rejected | None:
+    def receive(self, msg: can.Message, now: float | None = None) -> Decoded | Rejected | None:
         """Check and decode one frame.  Never raises for any frame content.
 
-        Returns a :class:`Decoded` for an accepted frame, a :class:`Rejected`
-        for a rejected one, and None for a valid frame this node does not
-        listen to.
+        ``now``: the node's time for the rate windows and hold times (default: the frame's
+        timestamp).  Returns a :class:`Decoded` for an accepted frame, a :class:`Rejected`
+        for a rejected one, and None for a valid frame this node does not listen to (or its
+        own echo).
         """
         try:
-            return self._receive(msg)
+            return self._receive(msg, now)
         except Exception as exc:  # defensive: a receive path must not die on a frame
             fid = getattr(msg, "arbitration_id", -1)
             return self._reject("not_data_frame", fid if isinstance(fid, int) else -1, 0.0, None, repr(exc))
 
-    def _receive(self, msg: can.Message) -> Decoded | Rejected | None:
+    def _receive(self, msg: can.Message, now: float | None) -> Decoded | Rejected | None:
         ts = float(msg.timestamp or 0.0)
+        t = ts if now is None else now
         fid = msg.arbitration_id
         if msg.is_error_frame or msg.is_remote_frame:
             return self._reject("not_data_frame", fid, ts, None)
         md = self.codec.by_id.get(fid) if msg.is_extended_id else None
         if md is None:
             return self._reject("unknown_id", fid, ts, None)
+        if fid in self._own:
+            return self._own_frame(msg, fid, md.name, ts, t)
         if self.accept is not None and md.name not in self.accept:
             self.ignored += 1
             return None
         data = msg.data
         if msg.dlc != md.dlc or len(data) != md.dlc:
             return self._reject("wrong_dlc", fid, ts, md.name, f"dlc {msg.dlc}, expected {md.dlc}")
+        if msg.is_fd:
+            return self._reject("fd_frame", fid, ts, md.name, "CAN FD frame; the DBC is classical CAN")
         checked = self.codec.check_and_decode(md, data)
         if checked is None:
             return self._reject("bad_crc", fid, ts, md.name)
         values, bad = checked
+        name = md.name
         if md.protected:
             ctr = int(values[COUNTER_SIGNAL])
-            last = self._last_counter.get(md.name)
-            self._last_counter[md.name] = ctr  # resynchronise on whatever arrived
+            last = self._last_counter.get(name)
             if last is not None:
                 delta = (ctr - last) & 0xF
-                if delta == 0:
-                    return self._reject("counter_repeat", fid, ts, md.name, f"counter {ctr}")
-                if delta > self.max_counter_delta:
-                    return self._reject("counter_jump", fid, ts, md.name, f"counter {last} -> {ctr}")
-        if bad is not None:
-            return self._reject("implausible", fid, ts, md.name, f"{bad} = {values[bad]}")
-        self.accepted[md.name] += 1
-        return Decoded(md.name, ts, values)
+                if delta == 0 or delta > self.max_counter_delta:
+                    # a rejected frame never moves the state; it may extend the candidate chain
+                    cand = self._cand.get(name)
+                    n = cand[1] + 1 if cand is not None and 0 < ((ctr - cand[0]) & 0xF) <= self.max_counter_delta else 1
+                    if n < self.resync_frames:
+                        self._cand[name] = (ctr, n)
+                        self._counter_fault(name, t)
+                        if delta == 0:
+                            return self._reject("counter_repeat", fid, ts, name, f"counter {ctr}")
+                        return self._reject("counter_jump", fid, ts, name, f"counter {last} -> {ctr}")
+                    self.resyncs[name] += 1
+                    log.info("%s: counter resynchronised %d -> %d after %d consistent frames", name, last, ctr, n)
+            if bad is not None:
+                return self._reject("implausible", fid, ts, name, f"{bad} = {values[bad]}")
+            self._cand.pop(name, None)
+            self._prev_counter[name] = last
+            self._last_counter[name] = ctr
+            if self._untrusted_until and self.is_untrusted(name, t):
+                return self._reject("untrusted", fid, ts, name, "counter-fault rate above the limit")
+        elif bad is not None:
+            return self._reject("implausible", fid, ts, name, f"{bad} = {values[bad]}")
+        self.accepted[name] += 1
+        return Decoded(name, ts, values)
 
 
 _NOTHING_STALE: frozenset[str] = frozenset()
+_NOTHING = _NOTHING_STALE
 
 
 class ReceiveMonitor:

@@ -15,6 +15,14 @@ Per control step ``k`` the plant
 3. returns the frames due at the new time (each at its DBC cycle time),
    ``PLANT_CRANK`` last - it carries the step counter and is the supervisor's
    tick.
+
+Hostile traffic (issue 15): the receive path (:class:`ess.receive.Receiver`) knows the
+identifiers only the plant sends; one received that the plant did not send is an identifier
+conflict, counted and reported on ``PLANT_MACHINE`` (``IdConflict``, ``IdConflictCount``).  When
+the ``SUP_ENGINE_CMD`` stream is untrusted (its counter-fault rate above the limit: a second
+sender answering the supervisor's commands, or a broken one), the actuators take the watchdog's
+safe command (solenoid off, starter torque 0, no fuel) at once, not after the watchdog's misses,
+until the stream is clean again; ``PLANT_MACHINE.CmdUntrusted`` says so.
 """
 
 from __future__ import annotations
@@ -29,9 +37,9 @@ import can
 from ess import frozen
 from ess.messages import MessageCodec, Transmitter
 from ess.operator import OperatorControls, hands_off
-from ess.receive import Decoded, Receiver, Rejected
+from ess.receive import BusConfig, Decoded, Receiver, Rejected
 from plant_sim.electrical import key_on_loads
-from plant_sim.plant import ActuatorCommand, Plant, PlantInputs, SensorReadings
+from plant_sim.plant import SAFE_COMMAND, ActuatorCommand, Plant, PlantInputs, SensorReadings
 
 log = logging.getLogger(__name__)
 
@@ -126,6 +134,7 @@ class PlantNode:
         max_counter_delta: int = 3,
         alternator_vref_V: float = 14.2,
         alternator_enable: bool = True,
+        bus_cfg: BusConfig | None = None,
     ) -> None:
         self.plant = plant
         self.codec = codec
@@ -144,7 +153,14 @@ class PlantNode:
         self._diesel_kg_per_L = plant.params.combustion.diesel_density_kg_per_L
         self._loads = plant.params.key_on_loads
         self._ac_since: float | None = None  # since when the engine turns at the A/C engage speed
-        self.rx = Receiver(codec, max_counter_delta=max_counter_delta, accept={"SUP_ENGINE_CMD", "SUP_ESS_STATUS"})
+        accept = {"SUP_ENGINE_CMD", "SUP_ESS_STATUS"}
+        if bus_cfg is None:  # the receive path's defaults (those of config/bus.toml)
+            self.rx = Receiver(codec, max_counter_delta=max_counter_delta, accept=accept, own_sender="PLANT")
+        else:
+            self.rx = Receiver.from_config(codec, bus_cfg, accept=accept, own_sender="PLANT")
+        self._untrusted_answer = False  # an untrusted SUP_ENGINE_CMD arrived since the last step
+        self.untrusted_steps = 0  # steps taken with the safe command because SUP_ENGINE_CMD was untrusted
+        self._untrusted_logged = False
         self.step_k = 0
         self.t_s = 0.0
         self._pending: ActuatorCommand | None = None
@@ -162,8 +178,11 @@ class PlantNode:
 
     # ------------------------------------------------------------------ receive
     def on_frame(self, msg: can.Message) -> Decoded | Rejected | None:
-        r = self.rx.receive(msg)
-        if isinstance(r, Decoded):
+        r = self.rx.receive(msg, self.t_s)
+        if isinstance(r, Rejected):
+            if r.reason == "untrusted" and r.name == "SUP_ENGINE_CMD":
+                self._untrusted_answer = True  # the step is answered: with the safe command
+        elif isinstance(r, Decoded):
             if r.name == "SUP_ENGINE_CMD":
                 if self.lockstep and int(r.signals["StepEcho"]) != (self.step_k & 0xFFFF):
                     self.stale_echoes += 1
@@ -175,7 +194,7 @@ class PlantNode:
 
     @property
     def command_pending(self) -> bool:
-        return self._pending is not None
+        return self._pending is not None or self._untrusted_answer
 
     # ------------------------------------------------------------------ step
     def step(self, periods: int = 1) -> list[can.Message]:
@@ -187,6 +206,16 @@ class PlantNode:
         """
         cmd = self._pending
         self._pending = None
+        self._untrusted_answer = False
+        if self.rx.is_untrusted("SUP_ENGINE_CMD", self.t_s):
+            if not self._untrusted_logged:
+                self._untrusted_logged = True
+                log.warning("t=%.3f s SUP_ENGINE_CMD untrusted (counter faults): actuators in the watchdog's safe state", self.t_s)
+            cmd = SAFE_COMMAND
+            self.untrusted_steps += 1
+        elif self._untrusted_logged:
+            self._untrusted_logged = False
+            log.warning("t=%.3f s SUP_ENGINE_CMD trusted again (free of counter faults)", self.t_s)
         if cmd is None and self.step_k > 0:  # step 0 has nothing to answer yet
             self.deadline_misses += 1
         speed = self.last_readings.engine_speed_rpm if self.last_readings is not None else 0.0
@@ -220,7 +249,9 @@ class PlantNode:
         self.t_s = self.step_k * self.dt
         self.last_readings = readings
         self.last_operator = op
-        return self._frames(readings, op)
+        frames = self._frames(readings, op)
+        self.rx.sent(frames)
+        return frames
 
     def _due(self, name: str) -> bool:
         if self.t_s + 1e-9 >= self._next_due[name]:
@@ -304,6 +335,9 @@ class PlantNode:
                         "AmbientTemp": _clip(op.ambient_temp_C, *sat["PLANT_MACHINE"]["AmbientTemp"]),
                         "CmdFramesRejected": self.rx.rejected_total & 0xFF,
                         "DeadlineMisses": self.deadline_misses & 0xFF,
+                        "IdConflict": int(self.rx.conflict(t)),
+                        "CmdUntrusted": int(self.rx.is_untrusted("SUP_ENGINE_CMD", t)),
+                        "IdConflictCount": self.rx.conflicts_total & 0xF,
                     },
                     t,
                 )

@@ -127,6 +127,7 @@ def build_plant_node(
         control_period_s,
         lockstep=lockstep,
         max_counter_delta=bus_cfg.monitor.max_counter_delta,
+        bus_cfg=bus_cfg,
     )
     holder.append(node)
     return node
@@ -218,7 +219,6 @@ class PlantLoop:
         self.rss_every_steps = int(round(rss_every_s / node.dt)) if rss_every_s > 0 else 0
         codec = node.codec
         self._cmd_id = codec.by_name["SUP_ENGINE_CMD"].frame_id
-        self._own_ids = frozenset(md.frame_id for md in codec.by_name.values() if md.sender == "PLANT")
         self._crank_id = codec.by_name["PLANT_CRANK"].frame_id
         self.series: dict[str, list[float]] = {k: [] for k in SERIES}
         self.events: list[dict[str, Any]] = []
@@ -226,7 +226,6 @@ class PlantLoop:
         self.frames_sent = 0
         self.frames_received = 0
         self.frames_dropped = 0
-        self.own_echoes = 0
         self.send_errors = 0
         self.command_timeouts = 0
         self.overruns = 0
@@ -258,9 +257,9 @@ class PlantLoop:
         return self.link.recv(self.bus, timeout)
 
     def _handle(self, msg: can.Message) -> None:
-        """One received frame: drop own echoes and injected losses, then the node."""
-        if msg.arbitration_id in self._own_ids and msg.is_extended_id:
-            self.own_echoes += 1
+        """One received frame: injected losses, then the node (whose receive path tells the
+        plant's own echoes from identifier conflicts: ess.receive.Receiver)."""
+        if self.node.rx.echo(msg):  # its own frame back; a foreign one with its identifier is a conflict
             return
         self.frames_received += 1
         if self.rx_drop_frac and self._rng.random() < self.rx_drop_frac:
@@ -425,7 +424,11 @@ class PlantLoop:
             "frames_sent": self.frames_sent,
             "frames_received": self.frames_received,
             "frames_dropped_injected": self.frames_dropped,
-            "own_echoes": self.own_echoes,
+            "own_echoes": node.rx.own_echoes,
+            "id_conflicts": dict(node.rx.conflicts),
+            "untrusted_events": dict(node.rx.untrusted_events),
+            "untrusted_steps": node.untrusted_steps,
+            "counter_resyncs": dict(node.rx.resyncs),
             "send_errors": self.send_errors,
             "link": self.link.summary(),
             "rx_accepted": dict(node.rx.accepted),

@@ -64,7 +64,7 @@ def build_plant_node(
     """The plant node that answers ``supervisor``: its control period and counter tolerance."""
     plant = Plant(params, seed=seed, initial=initial)
     plant.set_resolution(resolution)
-    return PlantNode(plant, codec or load_codec(), operator, supervisor.dt, max_counter_delta=supervisor.rx.max_counter_delta)
+    return PlantNode(plant, codec or load_codec(), operator, supervisor.dt, max_counter_delta=supervisor.rx.max_counter_delta, bus_cfg=supervisor.bus_cfg)
 
 
 def build(

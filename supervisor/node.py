@@ -23,6 +23,33 @@ is the plant's step counter times the control period, unwrapped from the 16-bit
 ``PlantStep`` - the same numbers whatever the speed of the machine it runs on.
 With ``time_source="frame"`` (real time, gateway) it is the frames' receive
 timestamps.  Nothing here reads a clock.
+
+Hostile traffic (issue 15):
+
+* *Identifier conflict.*  The receive path knows the identifiers only the supervisor sends
+  (``SUP_ENGINE_CMD``, ``SUP_ESS_STATUS``); one received that the node did not send is an
+  identifier conflict (:class:`ess.receive.Receiver`); so is one the plant reports on its
+  own identifiers (``PLANT_MACHINE.IdConflict``, e.g. a forged ``PLANT_OPERATOR``).  Until ``id_conflict_hold_s`` after the
+  last one the gate withholds the starter and the solenoid, the ESS controller gets
+  ``id_conflict=True`` (its stop/restart decisions frozen), and ``SUP_ESS_STATUS.IdConflict``
+  says so.  Fuel is *not* cut for a conflict: it follows the (frozen) ESS request, so a running
+  machine keeps its engine and its hydraulics - a fuel cut under load would stall it in the
+  middle of a lift because of someone else's frames - while a stopped engine stays unfuelled
+  (its request is ``stop``).  The plant protects itself against the forged commands
+  (:class:`plant_sim.node.PlantNode`: an untrusted command stream is the watchdog's safe state).
+* *Untrusted inputs.*  A message whose counter-fault rate is above the limit is treated as
+  stale (:meth:`ess.receive.Receiver.untrusted`); ``SUP_ESS_STATUS.InputUntrusted`` says so.
+* *Time plausibility* (lockstep): a ``PLANT_CRANK`` whose ``PlantStep`` goes back or jumps ahead
+  by more than ``_STEP_JUMP_MAX`` steps is not adopted as time: the frame is revoked
+  (:meth:`ess.receive.Receiver.revoke`: rejected as ``implausible_time``, counted in
+  ``time_rejects``, its counter not kept, no tick), and it makes nothing invalid.  A new time
+  line is adopted (resynchronised as before) only when the next ``PLANT_CRANK`` continues it, or
+  after a silence (:meth:`peer_silent`: a restarted plant).  A forged step jump therefore
+  invalidates no input.
+* *Which rejections invalidate.*  A rejected frame makes the inputs invalid for
+  ``invalid_hold_s`` only for the protected messages the starter and fuel decisions rest on
+  (:data:`DECISION_INPUTS`); a rejected frame of an unprotected standard J1939 PGN (``ET1``) is
+  counted and ignored - its staleness still counts.
 """
 
 from __future__ import annotations
@@ -55,6 +82,12 @@ log = logging.getLogger(__name__)
 
 # Messages the supervisor needs, and which of them gate the starter and the fuel.
 REQUIRED = ("PLANT_CRANK", "PLANT_ELEC", "PLANT_OPERATOR", "PLANT_MACHINE", "ET1")
+# The required messages whose rejected frames make the inputs invalid: the protected ones (CRC and
+# counter) that the starter and fuel decisions rest on.  A standard J1939 PGN (ET1) has no CRC or
+# counter; one bad frame of it proves nothing about the others and must not abort a crank.
+DECISION_INPUTS = ("PLANT_CRANK", "PLANT_ELEC", "PLANT_OPERATOR", "PLANT_MACHINE")
+_REQUIRED = frozenset(REQUIRED)
+_DECISION_INPUTS = frozenset(DECISION_INPUTS)
 _NO_SIGNALS: dict[str, float | int | None] = {}
 _STARTING = (StartPhase.CRANKING, StartPhase.HANDOVER)
 _NOT_STARTED = (StartPhase.IDLE, StartPhase.FAILED)
@@ -103,6 +136,7 @@ class TickRecord:
     start_phase: StartPhase
     starter_gated: bool
     events: tuple[str, ...] = field(default_factory=tuple)
+    id_conflict: bool = False
 
 
 class SupervisorNode:
@@ -130,7 +164,8 @@ class SupervisorNode:
         self.node_params = node
         self.time_source = time_source
         self.dt = node.control_period_s
-        self.rx = Receiver(codec, max_counter_delta=bus_cfg.monitor.max_counter_delta, accept=REQUIRED + ("EEC1", "LFE1", "VEP1"))
+        self.bus_cfg = bus_cfg
+        self.rx = Receiver.from_config(codec, bus_cfg, accept=REQUIRED + ("EEC1", "LFE1", "VEP1"), own_sender="SUPERVISOR")
         self.monitor = ReceiveMonitor.for_messages(codec, REQUIRED, bus_cfg.monitor.stale_after_periods)
         self._base_periods = dict(self.monitor.periods_s)
         self._step_s = self.dt
@@ -169,6 +204,9 @@ class SupervisorNode:
         self._step_raw: int | None = None
         self.time_resyncs = 0
         self._last_reject_reason: dict[str, str] = {}
+        self.time_rejects = 0  # PLANT_CRANK frames whose step was not adopted as time
+        self._step_open = True  # the next step is adopted whatever it is (start, after a silence)
+        self._step_cand: int | None = None  # the step of the last revoked PLANT_CRANK
 
     @classmethod
     def from_config(
@@ -223,6 +261,7 @@ class SupervisorNode:
         """The plant has been silent for longer than any step takes (lockstep): whatever comes
         next may be a restarted plant, whose counters start afresh - check them as at start-up."""
         self.rx.forget_counters()
+        self._step_open = True
 
     @property
     def adopted(self) -> bool:
@@ -291,13 +330,36 @@ class SupervisorNode:
         self._step_unwrapped += delta
         return self._step_unwrapped * self.dt
 
+    def _step_plausible(self, step16: int) -> bool:
+        """Whether a PLANT_CRANK's step may be adopted as time (see the module docstring)."""
+        raw = self._step_raw
+        if raw is None or self._step_open:
+            self._step_open = False
+            return True
+        bound = _STEP_JUMP_MAX * max(1, round(self._step_s / self.dt))
+        if 0 < (step16 - raw) & 0xFFFF <= bound:
+            self._step_cand = None
+            return True
+        cand, self._step_cand = self._step_cand, step16
+        return cand is not None and 0 < (step16 - cand) & 0xFFFF <= bound  # a new time line goes on
+
     def on_frame(self, msg: can.Message) -> Decoded | Rejected | None:
         """Check and file one received frame (never raises)."""
-        r = self.rx.receive(msg)
+        r = self.rx.receive(msg, self.now_s if self.time_source == "step" else None)
         if isinstance(r, Decoded):
             if self.time_source == "step":
                 if r.name == "PLANT_CRANK":
-                    self._plant_step = int(r.signals["PlantStep"])
+                    step16 = int(r.signals["PlantStep"])
+                    if not self._step_plausible(step16):
+                        self.time_rejects += 1
+                        log.warning(
+                            "t=%.3f s PLANT_CRANK with PlantStep %d after %d: not adopted as time (a jump or a step back); frame rejected",
+                            self.now_s,
+                            step16,
+                            self._step_raw,
+                        )
+                        return self.rx.revoke(r, "implausible_time", f"PlantStep {self._step_raw} -> {step16}")
+                    self._plant_step = step16
                     self.now_s = self._step_time(self._plant_step)
                 r = frozen.build(Decoded, {"name": r.name, "timestamp": self.now_s, "signals": r.signals})
             else:
@@ -309,7 +371,7 @@ class SupervisorNode:
                 s = r.signals
                 est = self.soc.update(r.timestamp, float(s["BatteryCurrent"]), float(s["BatteryVoltage"]))
                 self._soc_est = min(max(est.soc, 0.0), 1.0)
-        elif isinstance(r, Rejected) and r.name is not None:
+        elif isinstance(r, Rejected) and r.name in _DECISION_INPUTS:
             self._last_reject_t[r.name] = self.now_s
             self._last_reject_reason[r.name] = r.reason
         return r
@@ -319,7 +381,7 @@ class SupervisorNode:
         if not self._last_reject_t:
             return False
         hold = self.node_params.invalid_hold_s
-        for name in REQUIRED:
+        for name in DECISION_INPUTS:
             t = self._last_reject_t.get(name)
             if t is not None and now - t <= hold:
                 return True
@@ -381,6 +443,14 @@ class SupervisorNode:
             self.monitor.periods_s = {k: max(v, self._step_s) for k, v in self._base_periods.items()}
             self._relax_until = -math.inf
         stale = self.monitor.stale(now)
+        untrusted = self.rx.untrusted(now)
+        if untrusted:
+            stale = stale | (untrusted & _REQUIRED)
+        # an identifier conflict seen here, or one the plant reports (PLANT_MACHINE.IdConflict: a
+        # frame with a PLANT_* identifier the plant did not send, e.g. a forged PLANT_OPERATOR)
+        conflict = self.rx.conflict(now) or (
+            bool(self._signals("PLANT_MACHINE").get("IdConflict")) and not self.monitor.is_stale("PLANT_MACHINE", now)
+        )
         invalid = self._invalid(now)
         meas = self.measurement(now)
         ess_in = frozen.build(  # every field, in declaration order (tests/system/test_frozen_records.py)
@@ -398,7 +468,7 @@ class SupervisorNode:
                 "start_phase": self.start.phase,
                 "ess_enabled": self.ess_enabled,
                 "last_crank_min_voltage_V": self._crank_min_V,
-                "id_conflict": False,  # identifier-conflict detection arrives with issue 15
+                "id_conflict": conflict,
             },
         )
         if not self._adopted:
@@ -446,6 +516,7 @@ class SupervisorNode:
             stale=stale,
             invalid=invalid,
             engine_request=req,
+            id_conflict=conflict,
         )
         if stale and not self.fault_reported:
             log.warning("t=%.3f s inputs stale: %s; starter withheld", now, ", ".join(sorted(stale)))
@@ -453,12 +524,13 @@ class SupervisorNode:
         elif not stale:
             self.fault_reported = False
 
-        self.last = TickRecord(now, cmd, out, self._soc_est, stale, invalid, sm.phase, gated, out.events)
+        self.last = TickRecord(now, cmd, out, self._soc_est, stale, invalid, sm.phase, gated, out.events, conflict)
         frames = [self._engine_cmd_frame(cmd, now)]
         if now + 1e-9 >= self._next_status_t:
             period = self.codec.by_name["SUP_ESS_STATUS"].cycle_time_s
             self._next_status_t = (math.floor(now / period + 1e-6) + 1) * period
-            frames.append(self._status_frame(out, stale, now))
+            frames.append(self._status_frame(out, stale, now, conflict, bool(untrusted)))
+        self.rx.sent(frames)
         return frames
 
     # ------------------------------------------------------------------ frames
@@ -477,7 +549,7 @@ class SupervisorNode:
             now,
         )
 
-    def _status_frame(self, out: EssOutputs, stale: frozenset[str], now: float) -> can.Message:
+    def _status_frame(self, out: EssOutputs, stale: frozenset[str], now: float, conflict: bool = False, untrusted: bool = False) -> can.Message:
         soc_lo, soc_hi = self._soc_range
         vals: dict[str, Any] = {
             "EssState": int(out.state),
@@ -488,6 +560,8 @@ class SupervisorNode:
             "StarterPermitted": int(out.starter_permitted),
             "InputsStale": int(bool(stale)),
             "StartPhase": int(self.start.phase),
+            "IdConflict": int(conflict),
+            "InputUntrusted": int(untrusted),
         }
         for flag, signal in self._inhibit_signals:
             vals[signal] = int(bool(out.inhibit & flag))
@@ -500,11 +574,15 @@ class SupervisorNode:
         lockstep plant never takes it as the answer to a step (it is only "the supervisor is on
         the bus", for a plant that (re)starts and waits for that)."""
         if not foreign_echo:
-            return [self._engine_cmd_frame(EngineCommand.stop(), self.now_s)]
+            frames = [self._engine_cmd_frame(EngineCommand.stop(), self.now_s)]
+            self.rx.sent(frames)
+            return frames
         keep = self._plant_step
         self._plant_step = (keep + 0x8000) & 0xFFFF
         try:
-            return [self._engine_cmd_frame(EngineCommand.stop(), self.now_s)]
+            frames = [self._engine_cmd_frame(EngineCommand.stop(), self.now_s)]
+            self.rx.sent(frames)
+            return frames
         finally:
             self._plant_step = keep
 

@@ -189,7 +189,6 @@ class SupervisorLoop:
         self.stop = stop or StopFlag()
         self.keep_latency = keep_latency
         codec = node.codec
-        self._own_ids = frozenset(md.frame_id for md in codec.by_name.values() if md.sender == "SUPERVISOR")
         self._plant_ids = frozenset(md.frame_id for md in codec.by_name.values() if md.sender == "PLANT")
         self._cmd_id = codec.by_name["SUP_ENGINE_CMD"].frame_id
         self._status_id = codec.by_name["SUP_ESS_STATUS"].frame_id
@@ -200,7 +199,6 @@ class SupervisorLoop:
         self.frames_sent = 0
         self.frames_received = 0
         self.frames_dropped = 0
-        self.own_echoes = 0
         self.send_errors = 0
         self.latency_s: list[float] = []
         self.first_stale: dict[str, Any] | None = None
@@ -278,8 +276,7 @@ class SupervisorLoop:
 
     def _handle(self, msg: can.Message, t_in: float) -> None:
         fid = msg.arbitration_id
-        if fid in self._own_ids and msg.is_extended_id:
-            self.own_echoes += 1
+        if self.node.rx.echo(msg):  # its own frame back (udp_multicast loops sends back); a foreign one is a conflict
             return
         self.frames_received += 1
         if self.rx_drop_frac and self._rng.random() < self.rx_drop_frac:
@@ -389,7 +386,11 @@ class SupervisorLoop:
             "frames_sent": self.frames_sent,
             "frames_received": self.frames_received,
             "frames_dropped_injected": self.frames_dropped,
-            "own_echoes": self.own_echoes,
+            "own_echoes": node.rx.own_echoes,
+            "id_conflicts": dict(node.rx.conflicts),
+            "untrusted_events": dict(node.rx.untrusted_events),
+            "counter_resyncs": dict(node.rx.resyncs),
+            "time_rejects": node.time_rejects,
             "send_errors": self.send_errors,
             "rx_accepted": dict(node.rx.accepted),
             "rx_rejected": node.rx.rejected_by_reason(),

@@ -175,7 +175,8 @@ class Bus:
         if "PLANT_MACHINE" in due:
             self._send(
                 "PLANT_MACHINE",
-                {"HydraulicDemand": 0.0, "AlternatorCurrent": 0.0, "AmbientTemp": 20.0, "CmdFramesRejected": 0, "DeadlineMisses": 0},
+                {"HydraulicDemand": 0.0, "AlternatorCurrent": 0.0, "AmbientTemp": 20.0, "CmdFramesRejected": 0, "DeadlineMisses": 0,
+                 "IdConflict": 0, "CmdUntrusted": 0, "IdConflictCount": 0},
                 seg,
             )
         if "ET1" in due:
