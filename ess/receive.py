@@ -47,7 +47,7 @@ import logging
 import math
 from collections import Counter as _Counter
 from collections import deque
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -71,7 +71,7 @@ REASONS: tuple[str, ...] = (
     "implausible",  # a signal outside the DBC's [min, max]
     "untrusted",  # the message's counter-fault rate is above the limit (see Receiver.untrusted)
     "id_conflict",  # an identifier only this node transmits, not sent by it
-    "implausible_time",  # rejected by the node: its time signal jumps (Receiver.revoke)
+    "implausible_time",  # rejected by the node's own check: its time signal jumps (Receiver.set_check)
 )
 _COUNTER_FAULTS = ("counter_repeat", "counter_jump")
 #: How many of its last transmissions per identifier a node remembers to recognise its own echoes.
@@ -166,7 +166,7 @@ class Receiver:
         self.clean_s = untrusted_clean_s
         self.conflict_hold_s = id_conflict_hold_s
         self._last_counter: dict[str, int] = {}
-        self._prev_counter: dict[str, int | None] = {}  # before the last accepted frame (revoke)
+        self._checks: dict[str, Callable[[Mapping[str, float | int]], str | None]] = {}
         self._cand: dict[str, tuple[int, int]] = {}  # candidate chain of rejected counters: (last, length)
         self._faults: dict[str, deque[float]] = {}
         self._untrusted_until: dict[str, float] = {}
@@ -306,23 +306,12 @@ class Receiver:
                 self.clean_s,
             )
 
-    def revoke(self, decoded: Decoded, reason: str = "implausible_time", detail: str = "") -> Rejected:
-        """The node rejects an accepted frame on what it knows beyond the frame (e.g. a step
-        counter that jumps): counted as rejected, and the counter state is put back as before
-        the frame, so it costs the next genuine frame nothing; its counter starts a candidate
-        chain (a sender that really restarted resynchronises on its next frames)."""
-        name = decoded.name
-        md = self.codec.by_name[name]
-        self.accepted[name] -= 1
-        if md.protected and name in self._prev_counter:
-            prev = self._prev_counter.pop(name)
-            ctr = int(decoded.signals[COUNTER_SIGNAL])
-            if prev is None:
-                self._last_counter.pop(name, None)
-            else:
-                self._last_counter[name] = prev
-            self._cand[name] = (ctr, 1)
-        return self._reject(reason, md.frame_id, decoded.timestamp, name, detail)
+    def set_check(self, name: str, check: Callable[[Mapping[str, float | int]], str | None]) -> None:
+        """A node's own plausibility check of message ``name`` (what it knows beyond the frame,
+        e.g. that a step counter cannot jump): called with the decoded values of a frame whose CRC
+        is good, before its counter is checked; a reason it returns rejects the frame without a
+        counter fault and without moving the counter state."""
+        self._checks[name] = check
 
     def _reject(self, reason: str, frame_id: int, ts: float, name: str | None, detail: str = "") -> Rejected:
         self.rejected[(name or f"0x{frame_id:X}", reason)] += 1
@@ -367,6 +356,11 @@ class Receiver:
             return self._reject("bad_crc", fid, ts, md.name)
         values, bad = checked
         name = md.name
+        if self._checks:
+            check = self._checks.get(name)
+            why = None if check is None else check(values)
+            if why is not None:
+                return self._reject(why, fid, ts, name, "rejected by the node's plausibility check")
         if md.protected:
             ctr = int(values[COUNTER_SIGNAL])
             last = self._last_counter.get(name)
@@ -387,7 +381,6 @@ class Receiver:
             if bad is not None:
                 return self._reject("implausible", fid, ts, name, f"{bad} = {values[bad]}")
             self._cand.pop(name, None)
-            self._prev_counter[name] = last
             self._last_counter[name] = ctr
             if self._untrusted_until and self.is_untrusted(name, t):
                 return self._reject("untrusted", fid, ts, name, "counter-fault rate above the limit")

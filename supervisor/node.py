@@ -40,9 +40,9 @@ Hostile traffic (issue 15):
 * *Untrusted inputs.*  A message whose counter-fault rate is above the limit is treated as
   stale (:meth:`ess.receive.Receiver.untrusted`); ``SUP_ESS_STATUS.InputUntrusted`` says so.
 * *Time plausibility* (lockstep): a ``PLANT_CRANK`` whose ``PlantStep`` goes back or jumps ahead
-  by more than ``_STEP_JUMP_MAX`` steps is not adopted as time: the frame is revoked
-  (:meth:`ess.receive.Receiver.revoke`: rejected as ``implausible_time``, counted in
-  ``time_rejects``, its counter not kept, no tick), and it makes nothing invalid.  A new time
+  by more than ``_STEP_JUMP_MAX`` steps is not adopted as time: the receive path rejects it
+  (:meth:`ess.receive.Receiver.set_check`: ``implausible_time``, counted in ``time_rejects``,
+  no counter fault, the counter state unmoved, no tick), and it makes nothing invalid.  A new time
   line is adopted (resynchronised as before) only when the next ``PLANT_CRANK`` continues it, or
   after a silence (:meth:`peer_silent`: a restarted plant).  A forged step jump therefore
   invalidates no input.
@@ -58,6 +58,7 @@ import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Mapping
 from typing import Any
 
 import can
@@ -206,7 +207,8 @@ class SupervisorNode:
         self._last_reject_reason: dict[str, str] = {}
         self.time_rejects = 0  # PLANT_CRANK frames whose step was not adopted as time
         self._step_open = True  # the next step is adopted whatever it is (start, after a silence)
-        self._step_cand: int | None = None  # the step of the last revoked PLANT_CRANK
+        self._step_cand: int | None = None  # the step of the last rejected PLANT_CRANK
+        self.rx.set_check("PLANT_CRANK", self._crank_check)
 
     @classmethod
     def from_config(
@@ -330,18 +332,32 @@ class SupervisorNode:
         self._step_unwrapped += delta
         return self._step_unwrapped * self.dt
 
-    def _step_plausible(self, step16: int) -> bool:
-        """Whether a PLANT_CRANK's step may be adopted as time (see the module docstring)."""
+    def _crank_check(self, values: Mapping[str, float | int]) -> str | None:
+        """The receive path's check of a PLANT_CRANK (lockstep): its step may be adopted as time
+        when it advances by 1 .. ``_STEP_JUMP_MAX`` (x the step multiple) steps from the last one,
+        or continues the time line of the last rejected one (a new time line: two frames in a row
+        agree), or it is the first after a start or a silence.  Else it is rejected (counted,
+        logged), no counter fault, no counter state moved, nothing made invalid."""
+        if self.time_source != "step":
+            return None
         raw = self._step_raw
         if raw is None or self._step_open:
-            self._step_open = False
-            return True
+            return None
+        step16 = int(values["PlantStep"])
         bound = _STEP_JUMP_MAX * max(1, round(self._step_s / self.dt))
         if 0 < (step16 - raw) & 0xFFFF <= bound:
-            self._step_cand = None
-            return True
+            return None
         cand, self._step_cand = self._step_cand, step16
-        return cand is not None and 0 < (step16 - cand) & 0xFFFF <= bound  # a new time line goes on
+        if cand is not None and 0 < (step16 - cand) & 0xFFFF <= bound:
+            return None  # a new time line goes on: adopted (and logged) by _step_time
+        self.time_rejects += 1
+        log.warning(
+            "t=%.3f s PLANT_CRANK with PlantStep %d after %d: not adopted as time (a jump or a step back); frame rejected",
+            self.now_s,
+            step16,
+            raw,
+        )
+        return "implausible_time"
 
     def on_frame(self, msg: can.Message) -> Decoded | Rejected | None:
         """Check and file one received frame (never raises)."""
@@ -349,17 +365,9 @@ class SupervisorNode:
         if isinstance(r, Decoded):
             if self.time_source == "step":
                 if r.name == "PLANT_CRANK":
-                    step16 = int(r.signals["PlantStep"])
-                    if not self._step_plausible(step16):
-                        self.time_rejects += 1
-                        log.warning(
-                            "t=%.3f s PLANT_CRANK with PlantStep %d after %d: not adopted as time (a jump or a step back); frame rejected",
-                            self.now_s,
-                            step16,
-                            self._step_raw,
-                        )
-                        return self.rx.revoke(r, "implausible_time", f"PlantStep {self._step_raw} -> {step16}")
-                    self._plant_step = step16
+                    self._step_open = False
+                    self._step_cand = None
+                    self._plant_step = int(r.signals["PlantStep"])
                     self.now_s = self._step_time(self._plant_step)
                 r = frozen.build(Decoded, {"name": r.name, "timestamp": self.now_s, "signals": r.signals})
             else:
@@ -371,7 +379,7 @@ class SupervisorNode:
                 s = r.signals
                 est = self.soc.update(r.timestamp, float(s["BatteryCurrent"]), float(s["BatteryVoltage"]))
                 self._soc_est = min(max(est.soc, 0.0), 1.0)
-        elif isinstance(r, Rejected) and r.name in _DECISION_INPUTS:
+        elif isinstance(r, Rejected) and r.name in _DECISION_INPUTS and r.reason != "implausible_time":
             self._last_reject_t[r.name] = self.now_s
             self._last_reject_reason[r.name] = r.reason
         return r
