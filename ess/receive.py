@@ -74,8 +74,11 @@ REASONS: tuple[str, ...] = (
     "implausible_time",  # rejected by the node's own check: its time signal jumps (Receiver.set_check)
 )
 _COUNTER_FAULTS = ("counter_repeat", "counter_jump")
-#: How many of its last transmissions per identifier a node remembers to recognise its own echoes.
-ECHO_MEMORY = 32
+#: How many of its transmissions per identifier not yet echoed a node remembers (the oldest are
+#: forgotten first; on an interface that echoes nothing they are never used).  4096 commands are 8 s
+#: at 2 ms: a process that falls behind (a descheduled supervisor, a plant stepping on after its
+#: command timeout) reads its echoes behind a backlog of frames, so the memory is not a few frames.
+ECHO_MEMORY = 4096
 
 
 @dataclass(frozen=True)
@@ -179,7 +182,7 @@ class Receiver:
         self.own_sender = own_sender
         own = {md.frame_id: md.name for md in codec.by_name.values() if own_sender is not None and md.sender == own_sender}
         self._own: dict[int, str] = own
-        self._sent: dict[int, deque[bytes]] = {fid: deque(maxlen=ECHO_MEMORY) for fid in own}
+        self._sent: dict[int, dict[bytes, int]] = {fid: {} for fid in own}  # payload -> sends not yet echoed (insertion order)
         self.own_echoes = 0
         self.conflicts: _Counter[str] = _Counter()
         self.last_conflict_t: float | None = None
@@ -227,7 +230,10 @@ class Receiver:
         for f in frames:
             q = sent.get(f.arbitration_id)
             if q is not None:
-                q.append(bytes(f.data))
+                data = bytes(f.data)
+                q[data] = q.get(data, 0) + 1
+                if len(q) > ECHO_MEMORY:
+                    del q[next(iter(q))]  # the oldest
 
     def conflict(self, now: float) -> bool:
         """An identifier conflict was seen within ``id_conflict_hold_s`` before ``now``."""
@@ -250,8 +256,12 @@ class Receiver:
         if q is None or not msg.is_extended_id:
             return False
         data = bytes(msg.data)
-        if data in q:
-            q.remove(data)
+        n = q.get(data)
+        if n is not None:
+            if n > 1:
+                q[data] = n - 1
+            else:
+                del q[data]
         elif msg.is_rx is not False:  # not sent by this node as far as anybody can tell
             return False
         self.own_echoes += 1
