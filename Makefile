@@ -32,6 +32,7 @@ test-fast: $(STAMP)
 # at 100 % line and branch in `make test`); this prints the report.
 SAFETY_SOURCES := supervisor.stop_start,supervisor.gate,ess.receive,ess.e2e
 SAFETY_TESTS   := tests/ess/test_e2e.py tests/ess/test_receive.py tests/ess/test_receive_edges.py \
+                  tests/ess/test_receive_hostile.py tests/supervisor/test_node_hostile.py \
                   tests/supervisor/test_ess_starter.py tests/supervisor/test_ess_limits.py \
                   tests/supervisor/test_ess_coverage.py tests/supervisor/test_gate.py tests/supervisor/test_persist.py tests/supervisor/test_ess_adopt.py
 coverage: $(STAMP)

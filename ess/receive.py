@@ -323,6 +323,13 @@ class Receiver:
         counter fault and without moving the counter state."""
         self._checks[name] = check
 
+    def _candidate(self, name: str, ctr: int) -> int:
+        """Extend (or start) the candidate chain of rejected counters; its length now."""
+        cand = self._cand.get(name)
+        n = cand[1] + 1 if cand is not None and 0 < ((ctr - cand[0]) & 0xF) <= self.max_counter_delta else 1
+        self._cand[name] = (ctr, n)
+        return n
+
     def _reject(self, reason: str, frame_id: int, ts: float, name: str | None, detail: str = "") -> Rejected:
         self.rejected[(name or f"0x{frame_id:X}", reason)] += 1
         log.debug("rejected frame 0x%X (%s): %s %s", frame_id, name, reason, detail)
@@ -370,6 +377,8 @@ class Receiver:
             check = self._checks.get(name)
             why = None if check is None else check(values)
             if why is not None:
+                if md.protected:  # no fault, no state moved; but a sender that restarted starts its chain here
+                    self._candidate(name, int(values[COUNTER_SIGNAL]))
                 return self._reject(why, fid, ts, name, "rejected by the node's plausibility check")
         if md.protected:
             ctr = int(values[COUNTER_SIGNAL])
@@ -378,10 +387,8 @@ class Receiver:
                 delta = (ctr - last) & 0xF
                 if delta == 0 or delta > self.max_counter_delta:
                     # a rejected frame never moves the state; it may extend the candidate chain
-                    cand = self._cand.get(name)
-                    n = cand[1] + 1 if cand is not None and 0 < ((ctr - cand[0]) & 0xF) <= self.max_counter_delta else 1
+                    n = self._candidate(name, ctr)
                     if n < self.resync_frames:
-                        self._cand[name] = (ctr, n)
                         self._counter_fault(name, t)
                         if delta == 0:
                             return self._reject("counter_repeat", fid, ts, name, f"counter {ctr}")

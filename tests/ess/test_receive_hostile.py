@@ -284,3 +284,11 @@ def test_the_same_payload_sent_twice_echoes_twice() -> None:
     rx.sent([own, own])
     assert rx.receive(_copy(own)) is None and rx.receive(_copy(own)) is None
     assert isinstance(rx.receive(_copy(own), now=0.0), Rejected) and rx.own_echoes == 2
+
+
+def test_a_nodes_check_on_an_unprotected_message() -> None:
+    rx = Receiver(CODEC)
+    rx.set_check("ET1", lambda v: "implausible_time" if v["EngCoolantTemp"] > 100 else None)
+    tx = Transmitter(CODEC)
+    assert rx.receive(tx.frame("ET1", {"EngCoolantTemp": 120.0}, 0.0)).reason == "implausible_time"  # type: ignore[union-attr]
+    assert isinstance(rx.receive(tx.frame("ET1", {"EngCoolantTemp": 80.0}, 0.0)), Decoded)

@@ -26,6 +26,8 @@ SAFETY_TESTS = (
     "tests/ess/test_e2e.py",
     "tests/ess/test_receive.py",
     "tests/ess/test_receive_edges.py",
+    "tests/ess/test_receive_hostile.py",
+    "tests/supervisor/test_node_hostile.py",
     "tests/supervisor/test_ess_starter.py",
     "tests/supervisor/test_ess_limits.py",
     "tests/supervisor/test_ess_coverage.py",
