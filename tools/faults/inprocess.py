@@ -167,7 +167,8 @@ class _Watch:
 
 
 def _ms(frames: int | None, period_s: float) -> float | None:
-    return None if frames is None else round(frames * period_s * 1e3, 3)
+    """Time from the first attack frame to the verdict at the ``frames``-th one (same period)."""
+    return None if frames is None else round(max(0, frames - 1) * period_s * 1e3, 3)
 
 
 # --------------------------------------------------------------------------- cases

@@ -1,0 +1,175 @@
+"""The conflict case across processes: plant and supervisor as two processes on ``udp_multicast``
+in a private network namespace (:class:`tools.process_pair.NetNamespace`), and a third process,
+the *forger* (``python -m tools.faults.procs``), on the same bus.
+
+The forger listens; once ``SUP_ESS_STATUS`` says the ESS has the engine ``STOPPED`` it answers
+each genuine ``SUP_ENGINE_CMD`` with its own (the supervisor's identifier, counter + 1, valid CRC,
+solenoid, starter torque and fuel on) for ``--attack-frames`` commands, then stays silent.  The
+case then reads the three summaries: the supervisor's identifier conflicts, the plant's untrusted
+command stream, and the plant's recorded actuator commands and engine speed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+import can
+
+from ess.messages import COUNTER_SIGNAL, load_codec
+from tools.faults.inprocess import DRIVEN_RPM, CaseResult
+from tools.process_pair import UDP_ARGS, NetNamespace, module_argv, run_pair
+
+
+def forger(channel: str, attack_frames: int, out: str | None, max_wall_s: float) -> int:
+    codec = load_codec()
+    cmd, status = codec.by_name["SUP_ENGINE_CMD"], codec.by_name["SUP_ESS_STATUS"]
+    stopped = next(k for k, v in (next(s.choices for s in status.signals if s.name == "EssState") or {}).items() if str(v) == "STOPPED")
+    bus = can.Bus(interface="udp_multicast", channel=channel)
+    mine: set[bytes] = set()
+    armed_at: float | None = None
+    sent = 0
+    seen_cmd = 0
+    stop = False
+
+    def _stop(*_: object) -> None:
+        nonlocal stop
+        stop = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    t_end = time.monotonic() + max_wall_s
+    try:
+        while not stop and time.monotonic() < t_end:
+            msg = bus.recv(timeout=0.2)
+            if msg is None:
+                continue
+            data = bytes(msg.data)
+            if data in mine:  # its own frame looped back
+                mine.discard(data)
+                continue
+            if msg.arbitration_id == status.frame_id and armed_at is None:
+                checked = codec.check_and_decode(status, data)
+                if checked is not None and int(checked[0]["EssState"]) == stopped:
+                    armed_at = time.monotonic()
+            elif msg.arbitration_id == cmd.frame_id and armed_at is not None and sent < attack_frames:
+                checked = codec.check_and_decode(cmd, data)
+                if checked is None:
+                    continue
+                seen_cmd += 1
+                v = {k: x for k, x in checked[0].items() if k not in ("Crc", COUNTER_SIGNAL)}
+                v.update(SolenoidCmd=1, StarterMode=1, StarterTorqueCmd=40.0, InjectionEnable=1, FuelMassCmd=40.0)
+                payload = codec.encode("SUP_ENGINE_CMD", v, (int(checked[0][COUNTER_SIGNAL]) + 1) & 0xF)
+                mine.add(payload)
+                try:
+                    bus.send(can.Message(arbitration_id=cmd.frame_id, is_extended_id=True, data=payload))
+                    sent += 1
+                except (can.CanError, OSError):
+                    pass
+    finally:
+        bus.shutdown()
+    if out:
+        Path(out).write_text(json.dumps({"forged_frames": sent, "armed": armed_at is not None, "genuine_seen": seen_cmd}))
+    return 0
+
+
+def run_conflict_case(workdir: str | Path, *, attack_frames: int = 500, duration_s: float = 16.0, timeout_s: float = 600.0) -> CaseResult:
+    """The forged-command attack across processes (lockstep, udp_multicast, private namespace)."""
+    wd = Path(workdir)
+    wd.mkdir(parents=True, exist_ok=True)
+    channel = UDP_ARGS[3]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    with NetNamespace() as ns:
+        flog = open(wd / "forger.log", "w")
+        forg = ns.popen(
+            module_argv("tools.faults.procs", "--channel", channel, "--attack-frames", str(attack_frames), "--out", str(wd / "forger.json"), "--max-wall-s", str(timeout_s)),
+            stdout=flog,
+            stderr=subprocess.STDOUT,
+            env=env,
+        )
+        try:
+            res = run_pair(
+                ["--mode", "lockstep", "--operator", "idle", "--duration-s", str(duration_s), "--record-every", "1", *UDP_ARGS],
+                ["--mode", "lockstep", *UDP_ARGS],
+                ns=ns,
+                workdir=wd,
+                timeout_s=timeout_s,
+            )
+        finally:
+            if forg.poll() is None:
+                forg.send_signal(signal.SIGTERM)
+            try:
+                forg.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                forg.kill()
+                forg.wait()
+            flog.close()
+    try:
+        fj = json.loads((wd / "forger.json").read_text())
+    except (OSError, ValueError):
+        fj = {}
+    p, s = res.plant, res.supervisor
+    series = p.get("series", {})
+    t = series.get("t_s", [])
+    sol = series.get("solenoid", [])
+    torque = series.get("starter_torque_cmd_Nm", [])
+    inj = series.get("injection_enable", [])
+    speed = series.get("engine_speed_rpm", [])
+    states = series.get("ess_state", [])
+    stopped_code = 4.0
+    k0 = next((i for i, x in enumerate(states) if x == stopped_code), None)
+    driven = sum(1 for i in range(k0 or 0, len(t)) if k0 is not None and (sol[i] or torque[i] > 0.0)) if t else 0
+    fuel = sum(1 for i in range(k0 or 0, len(t)) if k0 is not None and inj[i]) if t else 0
+    max_after = max((speed[i] for i in range(k0, len(t))), default=0.0) if k0 is not None else float("nan")
+    conflicts = sum((s.get("id_conflicts") or {}).values())
+    untrusted = (p.get("untrusted_events") or {}).get("SUP_ENGINE_CMD", 0)
+    detected = conflicts > 0 and untrusted > 0
+    return CaseResult(
+        "forged SUP_ENGINE_CMD stream (counter+1) while ESS STOPPED",
+        "processes",
+        detected,
+        {
+            "supervisor": {"conflicts": conflicts, "frames": 1 if conflicts else None},
+            "plant": {"untrusted_events": untrusted, "untrusted_steps": p.get("untrusted_steps")},
+        },
+        fj.get("forged_frames", 0) > 0 and driven <= 5 and max_after < DRIVEN_RPM,
+        f"{fj.get('forged_frames', 0)} forged frames; starter/solenoid on {driven} periods after STOPPED, fuel {fuel}; "
+        f"plant rejected {p.get('rx_rejected')}",
+        f"max {max_after:.0f} rpm after the ESS stop; plant rc {res.plant_rc}, supervisor rc {res.supervisor_rc}",
+        {
+            "forger": fj,
+            "supervisor_id_conflicts": s.get("id_conflicts"),
+            "supervisor_own_echoes": s.get("own_echoes"),
+            "plant_rx_rejected": p.get("rx_rejected"),
+            "plant_untrusted_steps": p.get("untrusted_steps"),
+            "starter_or_solenoid_periods": driven,
+            "fuel_enabled_periods": fuel,
+            "max_speed_after_stop_rpm": max_after,
+            "stopped_at_s": t[k0] if k0 is not None else None,
+            "plant_rc": res.plant_rc,
+            "supervisor_rc": res.supervisor_rc,
+            "wall_s": round(res.wall_s, 1),
+        },
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.faults.procs", description="the forger: a third sender on a udp_multicast bus")
+    ap.add_argument("--channel", default=UDP_ARGS[3])
+    ap.add_argument("--attack-frames", type=int, default=500)
+    ap.add_argument("--out")
+    ap.add_argument("--max-wall-s", type=float, default=600.0)
+    a = ap.parse_args(argv)
+    return forger(a.channel, a.attack_frames, a.out, a.max_wall_s)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+
