@@ -44,3 +44,20 @@ def test_table_says_no_and_prints_the_note() -> None:
 def test_an_unknown_case_is_exit_2() -> None:
     r = _ess("faults", "--case", "nosuch")
     assert r.returncode == 2 and "unknown case" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_secoc_cost_is_computed_from_the_dbc() -> None:
+    from ess.messages import load_codec
+    from tools.faults.secoc import free_bits, secoc_cost
+    from tools.trace.busload import frame_bits
+
+    codec = load_codec()
+    c = secoc_cost(codec, mac_bits=24, fv_bits=8)
+    protected = [md for md in codec.by_name.values() if md.protected]
+    assert set(c["messages"]) == {md.name for md in protected} and c["authenticator_bytes"] == 4
+    want = sum(100.0 * frame_bits(4) / md.cycle_time_s / 500_000 for md in protected)
+    assert abs(c["extra_pct"] - want) < 1e-9 and abs(c["extra_frames_per_s"] - sum(1 / md.cycle_time_s for md in protected)) < 1e-9
+    assert all(free_bits(codec, md.name) < 32 for md in protected)  # no 8-byte frame has room for the authenticator
+    assert secoc_cost(codec, mac_bits=32)["authenticator_bytes"] == 5
+    r = _ess("faults", "--secoc")
+    assert r.returncode == 0 and f"{c['load_with_secoc_pct']:.1f} %" in r.stdout

@@ -77,12 +77,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--in-process-only", action="store_true", help="skip the cases across processes (udp_multicast in a private network namespace)")
     parser.add_argument("--json", action="store_true", help="print the results as JSON instead of the table")
     parser.add_argument("--workdir", help="keep the processes' logs and summaries here (default: a temporary directory)")
+    parser.add_argument("--secoc", action="store_true", help="print what AUTOSAR SecOC would cost this message set in bus load (from the DBC) and exit")
     parser.add_argument("--verbose", action="store_true", help="show the nodes' warnings (conflicts, untrusted streams, rejected steps)")
 
 
 def _main(args: argparse.Namespace) -> int:
     if not args.verbose:
         logging.getLogger().setLevel(logging.ERROR)
+    if args.secoc:
+        from ess.messages import load_codec
+        from tools.faults.secoc import secoc_table
+
+        print(secoc_table(load_codec()))
+        return 0
     t0 = time.perf_counter()
     results = run(args.case or list(IN_PROCESS_CASES), processes=not args.in_process_only, workdir=args.workdir)
     if args.json:
