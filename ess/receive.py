@@ -15,7 +15,8 @@ Hostile traffic (issue 15):
   checked against.  The resynchronisation rule: the receiver follows a second, candidate chain
   of the rejected frames' counters; once ``counter_resync_frames`` frames in a row are consistent
   with each other (each advancing by 1 .. ``max_counter_delta``) but not with the accepted
-  state, the last of them is accepted and becomes the state (a sender that restarted, or a run
+  state, the last of them is accepted and becomes the state (never a repeat of the accepted
+  counter) (a sender that restarted, or a run
   of lost frames longer than the delta allows).  One foreign frame therefore costs no genuine one.
 * *Counter-fault rate.*  Counter faults (repeat, jump) are rated per message in a sliding window:
   the ``counter_fault_limit``-th within ``counter_fault_window_s`` makes the message *untrusted*
@@ -388,7 +389,7 @@ class Receiver:
                 if delta == 0 or delta > self.max_counter_delta:
                     # a rejected frame never moves the state; it may extend the candidate chain
                     n = self._candidate(name, ctr)
-                    if n < self.resync_frames:
+                    if n < self.resync_frames or delta == 0:  # a repeat is never accepted, not even by a resync
                         self._counter_fault(name, t)
                         if delta == 0:
                             return self._reject("counter_repeat", fid, ts, name, f"counter {ctr}")

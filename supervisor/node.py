@@ -335,8 +335,9 @@ class SupervisorNode:
     def _crank_check(self, values: Mapping[str, float | int]) -> str | None:
         """The receive path's check of a PLANT_CRANK (lockstep): its step may be adopted as time
         when it advances by 1 .. ``_STEP_JUMP_MAX`` (x the step multiple) steps from the last one,
-        or continues the time line of the last rejected one (a new time line: two frames in a row
-        agree), or it is the first after a start or a silence.  Else it is rejected (counted,
+        or - further than that from it in either direction - continues the time line of the last
+        rejected one (a new time line: two frames in a row agree; a replay of the last frames is
+        just behind and never one), or it is the first after a start or a silence.  Else it is rejected (counted,
         logged), no counter fault, no counter state moved, nothing made invalid."""
         if self.time_source != "step":
             return None
@@ -348,7 +349,9 @@ class SupervisorNode:
         if 0 < (step16 - raw) & 0xFFFF <= bound:
             return None
         cand, self._step_cand = self._step_cand, step16
-        if cand is not None and 0 < (step16 - cand) & 0xFFFF <= bound:
+        d = (step16 - raw) & 0xFFFF
+        far = bound < d < 0x10000 - bound  # a new time line is far away; a step just behind is a replay
+        if far and cand is not None and 0 < (step16 - cand) & 0xFFFF <= bound:
             return None  # a new time line goes on: adopted (and logged) by _step_time
         self.time_rejects += 1
         log.warning(

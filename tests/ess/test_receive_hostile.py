@@ -292,3 +292,16 @@ def test_a_nodes_check_on_an_unprotected_message() -> None:
     tx = Transmitter(CODEC)
     assert rx.receive(tx.frame("ET1", {"EngCoolantTemp": 120.0}, 0.0)).reason == "implausible_time"  # type: ignore[union-attr]
     assert isinstance(rx.receive(tx.frame("ET1", {"EngCoolantTemp": 80.0}, 0.0)), Decoded)
+
+
+def test_a_resync_never_accepts_a_repeat_of_the_accepted_counter() -> None:
+    """Replays of the last two genuine frames (counters c-1, c) form a consistent chain; the second
+    is a repeat of the accepted counter and stays rejected."""
+    tx = Transmitter(CODEC)
+    rx = Receiver(CODEC, counter_fault_limit=100)
+    a = tx.frame(NAME, CMD, 0.0)
+    b = tx.frame(NAME, CMD, 0.002)
+    assert isinstance(rx.receive(a), Decoded) and isinstance(rx.receive(b), Decoded)
+    assert rx.receive(_copy(a)).reason == "counter_jump"  # type: ignore[union-attr]  # c-1 after c: 15 ahead
+    assert rx.receive(_copy(b)).reason == "counter_repeat"  # type: ignore[union-attr]  # consistent with it, but a repeat
+    assert rx.resyncs[NAME] == 0 and isinstance(rx.receive(tx.frame(NAME, CMD, 0.004)), Decoded)

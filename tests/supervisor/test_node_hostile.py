@@ -179,3 +179,24 @@ def test_an_untrusted_input_is_stale_and_said_on_the_status() -> None:
     sup._next_status_t = 0.0  # the next tick sends one
     st = _status(sup, sup.tick())
     assert st is not None and st["InputUntrusted"] == 1 and st["InputsStale"] == 1
+
+
+def test_replayed_crank_frames_just_behind_are_never_a_new_time_line() -> None:
+    pn, sup = idle_machine(0.3)
+    ts = ThirdSender(pn, sup)
+    crank_id = sup.codec.by_name["PLANT_CRANK"].frame_id
+    last: list[can.Message] = []
+
+    def react(msg: can.Message, sender: str) -> list[can.Message]:
+        if sender != "PLANT" or msg.arbitration_id != crank_id:
+            return []
+        out = list(last[-2:])  # replay the two frames before this one, in order
+        last.append(msg)
+        return out
+
+    ts.react = react
+    bad = []
+    run_closed_loop(pn, sup, 0.5, on_record=lambda s, p: bad.append(s.last.invalid or bool(s.last.stale)))
+    assert sup.time_resyncs == 0 and sup.time_rejects > 200
+    assert abs(sup.now_s - pn.t_s) < 1e-9
+    assert pn.plant.engine_speed_rpm() > 700.0

@@ -28,8 +28,16 @@ from tools.faults.inprocess import DRIVEN_RPM, CaseResult
 from tools.process_pair import UDP_ARGS, NetNamespace, module_argv, run_pair
 
 
-def forger(channel: str, attack_frames: int, out: str | None, max_wall_s: float) -> int:
+def forger(channel: str, attack_frames: int, out: str | None, max_wall_s: float, mode: str = "forge_cmd", per_frame: int = 3, seed: int = 7) -> int:
+    """``forge_cmd``: answer each genuine SUP_ENGINE_CMD once the ESS is STOPPED (module docstring).
+    ``crank_flood``: after each genuine PLANT_CRANK send ``per_frame`` frames with its identifier -
+    bad-CRC copies and random payloads - from the start, for ``attack_frames`` genuine frames."""
+    import random
+
+    rng = random.Random(seed)
     codec = load_codec()
+    crank = codec.by_name["PLANT_CRANK"]
+    flood_random = 0
     cmd, status = codec.by_name["SUP_ENGINE_CMD"], codec.by_name["SUP_ESS_STATUS"]
     stopped = next(k for k, v in (next(s.choices for s in status.signals if s.name == "EssState") or {}).items() if str(v) == "STOPPED")
     bus = can.Bus(interface="udp_multicast", channel=channel)
@@ -54,6 +62,24 @@ def forger(channel: str, attack_frames: int, out: str | None, max_wall_s: float)
             if data in mine:  # its own frame looped back
                 mine.discard(data)
                 continue
+            if mode == "crank_flood":
+                genuine = msg.arbitration_id == crank.frame_id and codec.check_and_decode(crank, data) is not None
+                if genuine and sent < attack_frames * per_frame:
+                    armed_at = armed_at or time.monotonic()
+                    seen_cmd += 1
+                    for k in range(per_frame):
+                        if k % 3 == 2:
+                            payload = bytes(rng.getrandbits(8) for _ in range(8))
+                            flood_random += 1
+                        else:
+                            payload = bytes([data[0] ^ 0x5A]) + data[1:]
+                        mine.add(payload)
+                        try:
+                            bus.send(can.Message(arbitration_id=crank.frame_id, is_extended_id=True, data=payload))
+                            sent += 1
+                        except (can.CanError, OSError):
+                            pass
+                continue
             if msg.arbitration_id == status.frame_id and armed_at is None:
                 checked = codec.check_and_decode(status, data)
                 if checked is not None and int(checked[0]["EssState"]) == stopped:
@@ -75,7 +101,7 @@ def forger(channel: str, attack_frames: int, out: str | None, max_wall_s: float)
     finally:
         bus.shutdown()
     if out:
-        Path(out).write_text(json.dumps({"forged_frames": sent, "armed": armed_at is not None, "genuine_seen": seen_cmd}))
+        Path(out).write_text(json.dumps({"mode": mode, "forged_frames": sent, "random_frames": flood_random, "armed": armed_at is not None, "genuine_seen": seen_cmd}))
     return 0
 
 
@@ -159,14 +185,73 @@ def run_conflict_case(workdir: str | Path, *, attack_frames: int = 500, duration
     )
 
 
+def run_flood_case(workdir: str | Path, *, attack_frames: int = 2500, per_frame: int = 3, duration_s: float = 6.0, timeout_s: float = 600.0) -> CaseResult:
+    """A flood on PLANT_CRANK's identifier across processes: after each genuine frame the forger
+    sends two bad-CRC copies and one random payload, from the plant's first frame, engine at idle."""
+    wd = Path(workdir)
+    wd.mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    with NetNamespace() as ns:
+        flog = open(wd / "forger.log", "w")
+        forg = ns.popen(
+            module_argv("tools.faults.procs", "--mode", "crank_flood", "--per-frame", str(per_frame), "--attack-frames", str(attack_frames),
+                        "--out", str(wd / "forger.json"), "--max-wall-s", str(timeout_s)),
+            stdout=flog,
+            stderr=subprocess.STDOUT,
+            env=env,
+        )
+        try:
+            res = run_pair(
+                ["--mode", "lockstep", "--operator", "idle", "--duration-s", str(duration_s), "--record-every", "1", *UDP_ARGS],
+                ["--mode", "lockstep", *UDP_ARGS],
+                ns=ns,
+                workdir=wd,
+                timeout_s=timeout_s,
+            )
+        finally:
+            if forg.poll() is None:
+                forg.send_signal(signal.SIGTERM)
+            try:
+                forg.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                forg.kill()
+                forg.wait()
+            flog.close()
+    try:
+        fj = json.loads((wd / "forger.json").read_text())
+    except (OSError, ValueError):
+        fj = {}
+    p, s = res.plant, res.supervisor
+    speed = p.get("series", {}).get("engine_speed_rpm", [])
+    t = p.get("series", {}).get("t_s", [])
+    settled = [v for v, ti in zip(speed, t) if ti > 1.0]
+    min_speed = min(settled, default=float("nan"))
+    rej = s.get("rx_rejected") or {}
+    ok = res.plant_rc == 0 and res.supervisor_rc == 0 and min_speed > 700.0
+    return CaseResult(
+        f"PLANT_CRANK flood (bad CRC + random payload, {per_frame} per frame)",
+        "processes",
+        rej.get("bad_crc", 0) > 0,
+        {"supervisor": {"frames": 1 if rej.get("bad_crc") else None, "ms": 0.0}},
+        ok,
+        f"{fj.get('forged_frames', 0)} flood frames; supervisor rejected {rej}; time rejects {s.get('time_rejects')}",
+        f"idle min {min_speed:.0f} rpm after 1 s; ESS {s.get('last_state')}; plant rc {res.plant_rc}, supervisor rc {res.supervisor_rc}",
+        {"forger": fj, "supervisor_rx_rejected": rej, "time_rejects": s.get("time_rejects"), "time_resyncs": s.get("time_resyncs"),
+         "min_speed_after_1s_rpm": min_speed, "plant_rc": res.plant_rc, "supervisor_rc": res.supervisor_rc,
+         "supervisor_untrusted": s.get("untrusted_events"), "last_state": s.get("last_state"), "wall_s": round(res.wall_s, 1)},
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.faults.procs", description="the forger: a third sender on a udp_multicast bus")
     ap.add_argument("--channel", default=UDP_ARGS[3])
     ap.add_argument("--attack-frames", type=int, default=500)
     ap.add_argument("--out")
     ap.add_argument("--max-wall-s", type=float, default=600.0)
+    ap.add_argument("--mode", choices=("forge_cmd", "crank_flood"), default="forge_cmd")
+    ap.add_argument("--per-frame", type=int, default=3)
     a = ap.parse_args(argv)
-    return forger(a.channel, a.attack_frames, a.out, a.max_wall_s)
+    return forger(a.channel, a.attack_frames, a.out, a.max_wall_s, a.mode, a.per_frame)
 
 
 if __name__ == "__main__":
