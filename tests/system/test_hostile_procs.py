@@ -25,3 +25,17 @@ def test_the_forged_command_stream_across_processes_is_a_conflict_and_drives_not
     assert m["starter_or_solenoid_periods"] <= 5 and m["fuel_enabled_periods"] <= 5
     assert m["max_speed_after_stop_rpm"] < 100.0
     assert r.detected and r.safe_state
+
+
+def test_a_crank_flood_across_processes_is_rejected_and_counted_and_nobody_exits(tmp_path) -> None:
+    from tools.faults.procs import run_flood_case
+
+    r = run_flood_case(tmp_path, attack_frames=1500, duration_s=4.0)
+    m = r.measured
+    assert m["plant_rc"] == 0 and m["supervisor_rc"] == 0
+    assert m["forger"]["forged_frames"] > 1000 and m["forger"]["random_frames"] > 300
+    rej = m["supervisor_rx_rejected"]
+    assert rej.get("bad_crc", 0) > 1000
+    assert set(rej) <= {"bad_crc", "implausible_time", "counter_jump", "counter_repeat", "implausible"}
+    assert m["time_resyncs"] == 0  # the time base never moved
+    assert m["min_speed_after_1s_rpm"] > 700.0 and m["last_state"] == "RUNNING"
