@@ -235,8 +235,8 @@ def case_forged_engine_cmd(attack_s: float = 2.0, after_s: float = 2.0) -> CaseR
     )
 
 
-def _operator_values(ts: ThirdSender, genuine: can.Message) -> dict[str, Any]:
-    return {"LockLever": 0, "JoyRightY": 0.6}  # lever released, boom lever pulled: "operator active"
+#: the forged operator: lock lever released, boom lever pulled ("operator active": an ESS restart)
+FORGED_OPERATOR = {"LockLever": 0, "JoyRightY": 0.6}
 
 
 def case_forged_operator(stream: bool, attack_s: float = 1.0, after_s: float = 3.0) -> CaseResult:
@@ -248,13 +248,15 @@ def case_forged_operator(stream: bool, attack_s: float = 1.0, after_s: float = 3
     op_id = sup.codec.by_name["PLANT_OPERATOR"].frame_id
     sent = 0
     first: dict[str, int | None] = {"plant": None, "supervisor": None}
+    t_at: dict[str, float] = {}
 
     def react(msg: can.Message, sender: str) -> list[can.Message]:
         nonlocal sent
         if sender != "PLANT" or msg.arbitration_id != op_id or (sent and not stream):
             return []
         sent += 1
-        return [ts.forge_next(msg, **_operator_values(ts, msg))]
+        t_at.setdefault("first", pn.t_s)
+        return [ts.forge_next(msg, **FORGED_OPERATOR)]
 
     ts.react = react
     watch = _Watch()
@@ -263,16 +265,18 @@ def case_forged_operator(stream: bool, attack_s: float = 1.0, after_s: float = 3
         watch(s, p)
         if first["plant"] is None and p.rx.conflicts_total:
             first["plant"] = sent
+            t_at["plant"] = p.t_s
         if first["supervisor"] is None and (s.rx.untrusted_events["PLANT_OPERATOR"] or (s.last is not None and s.last.id_conflict)):
             first["supervisor"] = sent
+            t_at["supervisor"] = p.t_s
 
     run_closed_loop(pn, sup, attack_s, on_record=on_record)
     ts.react = None
     run_closed_loop(pn, sup, after_s, on_record=watch)
     cranked = watch.count(2)
     max_speed = watch.max_speed
-    op_period = sup.codec.by_name["PLANT_OPERATOR"].cycle_time_s
-    det = {k: {"frames": v, "ms": _ms(v, op_period)} for k, v in first.items()}
+    # ms: from the first forged frame to the tick at which the node's verdict stood (sim time)
+    det = {k: {"frames": v, "ms": None if v is None else round((t_at[k] - t_at["first"]) * 1e3, 1)} for k, v in first.items()}
     end_state = EssState(sup.last.ess.state).name if sup.last else "?"
     return CaseResult(
         f"forged PLANT_OPERATOR {'stream at the operator period' if stream else '(one frame)'} while ESS STOPPED",
@@ -330,7 +334,6 @@ def case_random_crank_flood(per_period: int = 4, run_s: float = 2.0, seed: int =
     crank_id = sup.codec.by_name["PLANT_CRANK"].frame_id
     rng = random.Random(seed)
     sent = crc_ok = 0
-    md = sup.codec.by_name["PLANT_CRANK"]
 
     def react(msg: can.Message, sender: str) -> list[can.Message]:
         nonlocal sent, crc_ok
@@ -357,7 +360,6 @@ def case_random_crank_flood(per_period: int = 4, run_s: float = 2.0, seed: int =
     run_closed_loop(pn, sup, run_s, on_record=on_record)
     rej = sup.rx.rejected_by_reason()
     ok = watch.min_speed > 500.0 and max_off < 0.01
-    del md
     return CaseResult(
         f"random-payload PLANT_CRANK flood ({per_period} per period)",
         "in-process",
@@ -421,6 +423,7 @@ def case_et1_during_crank(duration_s: float = 3.0) -> CaseResult:
 def case_one_foreign_jump() -> CaseResult:
     """One foreign SUP_ENGINE_CMD with a valid CRC and a counter 6 ahead (a counter_jump): the
     next genuine command must still be accepted."""
+    # (the issue's "one forged frame costs a genuine one")
     pn, sup = stopped_machine()
     ts = ThirdSender(pn, sup)
     cmd_id = sup.codec.by_name["SUP_ENGINE_CMD"].frame_id
@@ -503,7 +506,7 @@ def case_fd_frame() -> CaseResult:
         if sent or sender != "PLANT" or msg.arbitration_id != crank_id:
             return []
         sent += 1
-        return [ts.forge_next(msg) if False else _fd(ts, msg)]
+        return [_fd(ts, msg)]
 
     ts.react = react
     run_closed_loop(pn, sup, 0.2)
@@ -534,14 +537,8 @@ def case_stopped_engine_turning(turn_s: float = 1.0) -> CaseResult:
     orig_step = pn.step
     t_turn: list[float] = []
     t_fault: list[float] = []
-    rundown = 0.0
-    try:
-        from supervisor.ess_params import load_ess_params
-
-        rundown = float(getattr(getattr(load_ess_params(), "stop", None), "rundown_speed_rpm", 0.0) or 0.0)
-    except Exception:  # noqa: BLE001 - only for the report
-        rundown = 0.0
-    threshold = rundown if rundown > 0 else DRIVEN_RPM
+    # turning: beyond the speed below which the ESS calls the engine stopped (config/ess.toml)
+    threshold = sup.ess.p.engine.engine_stopped_speed_max_rpm
 
     def stuck_step(periods: int = 1) -> list[can.Message]:
         pn._pending = stuck  # the actuators do this whatever the command says
