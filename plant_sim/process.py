@@ -19,7 +19,10 @@ in one of two timing modes:
     deadline miss; the watchdog applies as above.
 
 Frames the plant does not expect - foreign identifiers, wrong DLC, bad CRC or
-counter, implausible values - are ignored and counted by the node's receiver.
+counter, implausible values - are ignored and counted by the node's receiver; a frame with one
+of the plant's own identifiers that the plant did not send is an identifier conflict
+(``id_conflicts`` in the summary, ``PLANT_MACHINE.IdConflict`` on the bus), and an untrusted
+command stream puts the actuators in the watchdog's safe state (``untrusted_steps``).
 SIGINT and SIGTERM end the run cleanly after the current step: the summary is
 written and the bus shut down.
 

@@ -34,7 +34,10 @@ are reported once per outage and counted (:class:`ess.bus.LinkHealth`).
 
 Frames from unknown identifiers, with a wrong DLC, CRC or counter, or with
 implausible values are ignored by the node's receiver and counted; the counts
-are in the summary (``--summary FILE``) and the log.
+are in the summary (``--summary FILE``) and the log.  A frame with one of the supervisor's own
+identifiers is its own echo only if the receive path recorded that payload as sent
+(:meth:`ess.receive.Receiver.echo`); any other is an identifier conflict (``id_conflicts`` in the
+summary, and the node's safe side: :mod:`supervisor.node`).
 """
 
 from __future__ import annotations
