@@ -18,10 +18,12 @@ from numba import njit
 
 from plant_sim.core.events import angle_event_fraction, check_breakaway, handle_events
 from plant_sim.core.layout import (
-    A_NSUB, A_T, NOISE_ROWS, N_FIXED, N_NOISE, P_HDEG, P_HMAX, P_METHOD, P_SPDTO, U_INJ, X_OMEGA, X_THETA,
+    A_NSUB, A_PINION, A_STUCK, A_T, C_BURN, C_CLOSED, C_PMAX, NOISE_ROWS, N_FIXED, N_NOISE, P_HDEG, P_HMAX,
+    P_METHOD, P_SPDTO, U_INJ, U_MODE, U_SOLENOID, X_I_S, X_OMEGA, X_P0, X_SOC, X_THETA, scratch_size,
     unpack_params, work_layout
 )
-from plant_sim.core.rhs import rhs_sc
+from plant_sim.core.rhs import rest_kinematics, rhs_rest, rhs_sc
+from plant_sim.drivetrain import PINION_OUT
 from plant_sim.core.sensor import sensor_vector_into
 
 
@@ -185,7 +187,7 @@ def advance(
     dt: float,
 ) -> None:
     """Advance the crank-angle model by ``dt`` with equal explicit Runge-Kutta sub-steps (in place)."""
-    _advance(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, dt, np.empty(6 * x.shape[0] + 3))
+    _advance(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, dt, np.empty(scratch_size(offs.shape[0])))
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -203,9 +205,20 @@ def _advance(
     out: np.ndarray,
     dt: float,
     scratch: np.ndarray,
+    rest_path: bool = True,
 ) -> None:
-    """:func:`advance` with the stage vectors in ``scratch`` (length 6 n + 3; no allocation per period)."""
+    """:func:`advance` with the stage vectors in ``scratch`` (:func:`plant_sim.core.layout.scratch_size`;
+    no allocation per period).
+
+    At rest (:func:`_at_rest`: the engine stuck, no pinion, no burn) the crank angle and speed
+    cannot change within the period unless the engine breaks away, so the sub-steps take
+    :func:`_rest_substep`: the same sub-steps and the same floats with the crank kinematics
+    computed once per period instead of in every evaluation, and none of the angle events
+    that cannot occur (tests/plant_sim/core: bit-identical to the general sub-step, which
+    ``rest_path=False`` forces).
+    """
     n = x.shape[0]
+    ncyl = offs.shape[0]
     k1 = scratch[:n]
     k2 = scratch[n : 2 * n]
     k3 = scratch[2 * n : 3 * n]
@@ -213,7 +226,11 @@ def _advance(
     xt = scratch[4 * n : 5 * n]
     x_old = scratch[5 * n : 6 * n]
     sc = scratch[6 * n : 6 * n + 3]  # sin, cos of the crank angle at the sub-step start, that angle
+    kin = scratch[6 * n + 3 : 6 * n + 5 + 2 * ncyl]  # the crank kinematics at rest (rhs.rest_kinematics)
     _anchor_sincos(x[X_THETA], sc)  # directly once per period (see _rhs_at)
+    rest = rest_path and _at_rest(x, u, aux, cyl)
+    if rest:
+        _flush_subnormal(x)
     # sub-step count: angle limit at the fastest plausible speed of this period, and the time limit
     _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
     w_est = abs(x[X_OMEGA]) + abs(k1[X_OMEGA]) * dt
@@ -225,6 +242,8 @@ def _advance(
     # of a sub-step (needed for the events) is the next k1, unless an event changed the modes,
     # so a sub-step costs (stages) evaluations: RK4 4, Kutta RK3 3, Heun RK2 2
     order = int(p[P_METHOD])
+    if rest:  # sc holds sin and cos of the (constant) angle, as every evaluation of the period sees them
+        rest_kinematics(x, p, offs, cyl, sc[0], sc[1], kin)
     k = 0
     while k < nsub:
         if k > 0:  # long periods: sin and cos directly again every SC_ANCHOR sub-steps
@@ -232,6 +251,10 @@ def _advance(
         for _ in range(min(SC_ANCHOR, nsub - k)):
             if check_breakaway(x, aux, out):
                 _rhs_at(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, sc)
+                rest = False  # the crank moves from here on: the general sub-step
+            if rest:
+                _rest_substep(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h, order, k1, k2, k3, k4, xt, kin)
+                continue
             for i in range(n):
                 x_old[i] = x[i]
             _rk_step(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, h, order, k1, k2, k3, k4, xt, sc)
@@ -266,14 +289,123 @@ def _advance(
     aux[A_NSUB] = nsub
 
 
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _at_rest(x: np.ndarray, u: np.ndarray, aux: np.ndarray, cyl: np.ndarray) -> bool:
+    """True when the crank angle and speed stay as they are for the whole period unless the
+    engine breaks away: stuck at zero speed, solenoid off, pinion out, no cylinder burning.
+
+    Then the angle rate (0 when stuck) and the speed rate (0 when stuck) are exactly zero in
+    every stage, no valve, injection or tooth event can be crossed, the pinion cannot mesh,
+    and only :func:`check_breakaway` can end it."""
+    if aux[A_STUCK] < 0.5 or x[X_OMEGA] != 0.0 or u[U_SOLENOID] > 0.5 or aux[A_PINION] != PINION_OUT:
+        return False
+    for c in range(cyl.shape[0]):
+        if cyl[c, C_BURN] > 0.5:
+            return False
+    return True
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _flush_subnormal(x: np.ndarray) -> None:
+    """State values below the smallest normal float (|v| < 2.2e-308) set to 0.
+
+    At rest the belt and alternator oscillation (and the ESS motor's torque lag) decay
+    exponentially until they sit at a subnormal fixed point (e.g. 1e-319 rad/s, where
+    x + h dx rounds back to x), and arithmetic on subnormals costs the CPU ~100 cycles an
+    operation: it had tripled the cost of every resting sub-step. Such a value is absorbed by
+    every sum it enters, so no recorded figure changes; the state then rests at exact zeros.
+    """
+    for i in range(x.shape[0]):
+        v = x[i]
+        if v != 0.0 and abs(v) < 2.2250738585072014e-308:
+            x[i] = 0.0
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _rest_events(x: np.ndarray, u: np.ndarray, cyl: np.ndarray) -> bool:
+    """What :func:`plant_sim.core.events.handle_events` does under :func:`_at_rest` (no angle
+    crossed, pinion out, engine stuck): the cycle's peak pressure, the open main contact, the
+    SoC clip; True when a state changed."""
+    changed = False
+    for c in range(cyl.shape[0]):
+        if cyl[c, C_CLOSED] > 0.5 and x[X_P0 + c] > cyl[c, C_PMAX]:
+            cyl[c, C_PMAX] = x[X_P0 + c]
+    if u[U_MODE] < 0.5 and x[X_I_S] != 0.0:
+        x[X_I_S] = 0.0  # main contact open
+        changed = True
+    if x[X_SOC] > 1.0:
+        x[X_SOC] = 1.0
+    return changed
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _rest_substep(
+    x: np.ndarray,
+    u: np.ndarray,
+    p: np.ndarray,
+    offs: np.ndarray,
+    ocv_x: np.ndarray,
+    ocv_y: np.ndarray,
+    eff_x: np.ndarray,
+    eff_y: np.ndarray,
+    aux: np.ndarray,
+    cyl: np.ndarray,
+    out: np.ndarray,
+    h: float,
+    order: int,
+    k1: np.ndarray,
+    k2: np.ndarray,
+    k3: np.ndarray,
+    k4: np.ndarray,
+    xt: np.ndarray,
+    kin: np.ndarray,
+) -> None:
+    """One sub-step of :func:`_advance` under :func:`_at_rest`: :func:`_rk_step` with
+    :func:`plant_sim.core.rhs.rhs_rest` (the same stage arithmetic), the end evaluation as the
+    next k1, :func:`_rest_events`. No angle event can split it (the angle does not move)."""
+    n = x.shape[0]
+    if order == 4:
+        for i in range(n):
+            xt[i] = x[i] + 0.5 * h * k1[i]
+        rhs_rest(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out, kin)
+        for i in range(n):
+            xt[i] = x[i] + 0.5 * h * k2[i]
+        rhs_rest(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k3, out, kin)
+        for i in range(n):
+            xt[i] = x[i] + h * k3[i]
+        rhs_rest(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k4, out, kin)
+        for i in range(n):
+            x[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    elif order == 3:
+        for i in range(n):
+            xt[i] = x[i] + 0.5 * h * k1[i]
+        rhs_rest(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out, kin)
+        for i in range(n):
+            xt[i] = x[i] - h * k1[i] + 2.0 * h * k2[i]
+        rhs_rest(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k3, out, kin)
+        for i in range(n):
+            x[i] = x[i] + h / 6.0 * (k1[i] + 4.0 * k2[i] + k3[i])
+    else:
+        for i in range(n):
+            xt[i] = x[i] + h * k1[i]
+        rhs_rest(xt, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k2, out, kin)
+        for i in range(n):
+            x[i] = x[i] + 0.5 * h * (k1[i] + k2[i])
+    aux[A_T] += h
+    rhs_rest(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, kin)
+    if _rest_events(x, u, cyl):
+        rhs_rest(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, k1, out, kin)
+
+
 
 @njit(cache=True, error_model="numpy")
-def advance_packed(w: np.ndarray, packed: np.ndarray, cyl: np.ndarray, dt: float) -> None:
+def advance_packed(w: np.ndarray, packed: np.ndarray, cyl: np.ndarray, dt: float, rest_path: bool = True) -> None:
     """One control period on the packed arrays (work array ``w``, see :func:`plant_sim.core.layout.work_layout`).
 
     :func:`advance`, then the sensors with the next row of the noise block (its index
     in ``w`` is advanced here) into the sensor slots of ``w``: one compiled call of
-    four arguments per period, nothing allocated.
+    four arguments per period, nothing allocated. ``rest_path=False`` takes the general
+    sub-step at rest too (the reference of the tests).
     """
     ncyl = cyl.shape[0]
     nx = N_FIXED + 2 * ncyl  # layout.n_state
@@ -283,7 +415,7 @@ def advance_packed(w: np.ndarray, packed: np.ndarray, cyl: np.ndarray, dt: float
     aux = w[o_aux:o_out]
     out = w[o_out:o_sens]
     p, offs, ocv_x, ocv_y, eff_x, eff_y = unpack_params(packed, ncyl)
-    _advance(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, dt, w[o_scr:o_end])
+    _advance(x, u, p, offs, ocv_x, ocv_y, eff_x, eff_y, aux, cyl, out, dt, w[o_scr:o_end], rest_path)
     i = int(w[o_ni])
     if i >= NOISE_ROWS:  # the caller refills the block (numpy's seeded generator) before this
         raise ValueError("noise block exhausted")

@@ -316,4 +316,10 @@ def work_layout(ncyl: int) -> tuple:
     o_ni = o_sens + N_SENS
     o_noise = o_ni + 1
     o_scr = o_noise + NOISE_ROWS * N_NOISE
-    return o_u, o_aux, o_out, o_sens, o_ni, o_noise, o_scr, o_scr + 6 * nx + 3
+    return o_u, o_aux, o_out, o_sens, o_ni, o_noise, o_scr, o_scr + scratch_size(ncyl)
+
+
+@njit(cache=True, error_model="numpy")
+def scratch_size(ncyl: int) -> int:
+    """The integrator's scratch: 6 stage vectors of the state, sin/cos/angle, the crank kinematics at rest."""
+    return 6 * (N_FIXED + 2 * ncyl) + 3 + 2 * ncyl + 2

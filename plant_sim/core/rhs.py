@@ -101,6 +101,17 @@ def rhs_sc(
     The integrator takes sin and cos directly once per control period and passes those of
     the sub-steps and RK stages from :func:`plant_sim.core.integrator.sincos_shifted`.
     """
+    tau_ind, sum_pg, j_rec, rec_w2, q_in_total = _cylinders(x, p, offs, cyl, dx, s0, c0)
+    _rhs_tail(x, u, p, ocv_x, ocv_y, eff_x, eff_y, aux, dx, out, tau_ind, sum_pg, j_rec, rec_w2, q_in_total)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _cylinders(
+    x: np.ndarray, p: np.ndarray, offs: np.ndarray, cyl: np.ndarray, dx: np.ndarray, s0: float, c0: float
+) -> tuple[float, float, float, float, float]:
+    """The cylinders' part of :func:`rhs_sc`, eq. (11)-(16), (19)-(35): their pressure and mass
+    rates into ``dx``; returns (indicated torque, sum of gauge pressures, reciprocating inertia,
+    its theta-dot^2 torque, heat release rate)."""
     ncyl = offs.shape[0]
     theta = x[X_THETA]
     w = x[X_OMEGA]
@@ -108,14 +119,8 @@ def rhs_sc(
     r = p[P_RCR]
     lrod = p[P_LROD]
     lam = lrod / r
-    apis = p[P_APIS]
     vcl = p[P_VCL]
     ccom = p[P_CCOM]
-    gam = p[P_GAMMA]
-    t_cool = x[X_T_COOL]
-    t_amb = u[U_T_AMB]
-    aleak = p[P_ALEAK]
-    t_case = t_cool + 273.15  # crankcase gas at the coolant (oil) temperature
 
     # --- cylinders: eq. (11)-(16), (19)-(35)
     tau_ind = 0.0
@@ -143,54 +148,196 @@ def rhs_sc(
         rec_w2 += reciprocating_torque(mrec, dxdth, d2x, w)  # eq. (15): the theta-dot^2 part
         if cyl[c, C_CLOSED] > 0.5:
             pc = x[X_P0 + c]
-            tau_ind += indicated_torque(pc, pamb, apis, dxdth)  # eq. (11)
+            tau_c, qin = _closed_cylinder(c, x, p, offs, cyl, dx, theta, w, xpis, dxdth, vd, hl)
+            tau_ind += tau_c
             if pc > pamb:
                 sum_pg += pc - pamb
-            v = cylinder_volume_at(xpis, vcl, apis)  # eq. (13)
-            dv = cylinder_volume_rate(apis, dxdth, w)
-            dq = 0.0
             if cyl[c, C_BURN] > 0.5:
-                # eq. (29), a phase skipped once burnt out (its rate is 0 there)
-                xb = double_wiebe_rate_bounded(
-                    cycle_position(theta, offs[c]),
-                    cyl[c, C_KP],
-                    cyl[c, C_TH0P],
-                    p[P_WDP],
-                    p[P_WAP],
-                    p[P_WMP],
-                    p[P_WENDP],
-                    cyl[c, C_TH0D],
-                    p[P_WDD],
-                    p[P_WAD],
-                    p[P_WMD],
-                    p[P_WENDD],
-                )
-                qin = heat_release_rate(cyl[c, C_MF], p[P_LHV], p[P_ETAC], xb, w)  # eq. (28)
-                dq += qin
                 q_in_total += qin
-            mc = x[X_P0 + ncyl + c]
-            tg = gas_temperature(pc, v, mc, p[P_RGAS])  # eq. (21)
-            if hl:
-                # eq. (34); the combustion term only while burning (Woschni: cg = 0 in compression)
-                u_comb = 0.0
-                if cyl[c, C_BURN] > 0.5:
-                    pmot = polytropic_pressure(cyl[c, C_PREF], cyl[c, C_VREF], v, gam)  # P* from eq. (12)
-                    u_comb = woschni_combustion_velocity(p[P_WC2], vd, cyl[c, C_TREF], cyl[c, C_PREF], cyl[c, C_VREF], pc, pmot)
-                ug = woschni_gas_velocity(mean_piston_speed(w, p[P_STROKE]), p[P_WC1], u_comb)
-                if ug > 0.0:
-                    hg = woschni_coefficient(p[P_WOSK], pc * 1e-5, tg, ug)  # eq. (33)
-                    ag = wall_area(xpis, p[P_BORE], apis, vcl)
-                    dq -= wall_heat_rate(ag, hg, tg, wall_temperature_K(t_cool, p[P_TWRISE]))  # eq. (32)
-            dp = pressure_rate(pc, v, dv, dq, gam)  # eq. (27)
-            mdot = 0.0
-            if aleak > 0.0:  # leak-down / blow-by past the rings, eq. (27a)-(27b)
-                mdot = ring_leak_flow(pc, tg, pamb, t_case, aleak, gam, p[P_RGAS])
-                dp += leak_pressure_rate(mdot, tg, t_case, v, gam, p[P_RGAS])
-            dx[X_P0 + c] = dp
-            dx[X_P0 + ncyl + c] = -mdot
         else:
             dx[X_P0 + c] = 0.0
             dx[X_P0 + ncyl + c] = 0.0
+    return tau_ind, sum_pg, j_rec, rec_w2, q_in_total
+
+
+
+def kin_size(ncyl: int) -> int:
+    """Length of the kinematics cache of :func:`rest_kinematics`."""
+    return 2 * ncyl + 2
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def rest_kinematics(x: np.ndarray, p: np.ndarray, offs: np.ndarray, cyl: np.ndarray, s0: float, c0: float, kin: np.ndarray) -> None:
+    """The crank kinematics of :func:`_cylinders` at the present angle and speed into ``kin``:
+    piston position and lever per cylinder, then the reciprocating inertia and its theta-dot^2
+    torque - the same operations in the same order, so the same floats.
+
+    :func:`rhs_rest` reads them while the engine is stuck at rest (angle and speed constant)."""
+    ncyl = offs.shape[0]
+    w = x[X_OMEGA]
+    r = p[P_RCR]
+    lrod = p[P_LROD]
+    lam = lrod / r
+    mrec = p[P_MREC]
+    j_rec = 0.0
+    rec_w2 = 0.0
+    sn2_prev = -1.0
+    sq = 1.0
+    isq = 1.0
+    iqsq = 1.0
+    for c in range(ncyl):
+        sn = s0 * cyl[c, C_COFF] - c0 * cyl[c, C_SOFF]
+        cs = c0 * cyl[c, C_COFF] + s0 * cyl[c, C_SOFF]
+        sn2 = sn * sn
+        if sn2 != sn2_prev:
+            sq, isq, iqsq = crank_root(sn, lam)
+            sn2_prev = sn2
+        xpis, dxdth, d2x = crank_slider_sc(sn, cs, r, lrod, sq, isq, iqsq)
+        j_rec += reciprocating_inertia(mrec, dxdth)
+        rec_w2 += reciprocating_torque(mrec, dxdth, d2x, w)
+        kin[2 * c] = xpis
+        kin[2 * c + 1] = dxdth
+    kin[2 * ncyl] = j_rec
+    kin[2 * ncyl + 1] = rec_w2
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def rhs_rest(
+    x: np.ndarray,
+    u: np.ndarray,
+    p: np.ndarray,
+    offs: np.ndarray,
+    ocv_x: np.ndarray,
+    ocv_y: np.ndarray,
+    eff_x: np.ndarray,
+    eff_y: np.ndarray,
+    aux: np.ndarray,
+    cyl: np.ndarray,
+    dx: np.ndarray,
+    out: np.ndarray,
+    kin: np.ndarray,
+) -> None:
+    """:func:`rhs_sc` with the crank kinematics from ``kin`` (:func:`rest_kinematics` at this
+    angle and speed): the same derivatives and outputs while neither changes (engine at rest)."""
+    ncyl = offs.shape[0]
+    theta = x[X_THETA]
+    w = x[X_OMEGA]
+    pamb = p[P_PAMB]
+    vd = p[P_VCL] * (p[P_CCOM] - 1.0)
+    hl = p[P_HL] > 0.5
+    tau_ind = 0.0
+    sum_pg = 0.0
+    q_in_total = 0.0
+    for c in range(ncyl):
+        if cyl[c, C_CLOSED] > 0.5:
+            pc = x[X_P0 + c]
+            tau_c, qin = _closed_cylinder(c, x, p, offs, cyl, dx, theta, w, kin[2 * c], kin[2 * c + 1], vd, hl)
+            tau_ind += tau_c
+            if pc > pamb:
+                sum_pg += pc - pamb
+            if cyl[c, C_BURN] > 0.5:
+                q_in_total += qin
+        else:
+            dx[X_P0 + c] = 0.0
+            dx[X_P0 + ncyl + c] = 0.0
+    _rhs_tail(x, u, p, ocv_x, ocv_y, eff_x, eff_y, aux, dx, out, tau_ind, sum_pg, kin[2 * ncyl], kin[2 * ncyl + 1], q_in_total)
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _closed_cylinder(
+    c: int,
+    x: np.ndarray,
+    p: np.ndarray,
+    offs: np.ndarray,
+    cyl: np.ndarray,
+    dx: np.ndarray,
+    theta: float,
+    w: float,
+    xpis: float,
+    dxdth: float,
+    vd: float,
+    hl: bool,
+) -> tuple[float, float]:
+    """One closed cylinder at piston position ``xpis`` (lever ``dxdth``): its pressure and mass
+    rates into ``dx``, eq. (12), (19)-(35), (27a)-(27b); returns (indicated torque eq. (11), heat
+    release rate eq. (28), 0 unless burning)."""
+    ncyl = offs.shape[0]
+    pamb = p[P_PAMB]
+    apis = p[P_APIS]
+    vcl = p[P_VCL]
+    gam = p[P_GAMMA]
+    t_cool = x[X_T_COOL]
+    aleak = p[P_ALEAK]
+    t_case = t_cool + 273.15  # crankcase gas at the coolant (oil) temperature
+    pc = x[X_P0 + c]
+    tau_c = indicated_torque(pc, pamb, apis, dxdth)  # eq. (11)
+    v = cylinder_volume_at(xpis, vcl, apis)  # eq. (13)
+    dv = cylinder_volume_rate(apis, dxdth, w)
+    dq = 0.0
+    qin = 0.0
+    if cyl[c, C_BURN] > 0.5:
+        # eq. (29), a phase skipped once burnt out (its rate is 0 there)
+        xb = double_wiebe_rate_bounded(
+            cycle_position(theta, offs[c]),
+            cyl[c, C_KP],
+            cyl[c, C_TH0P],
+            p[P_WDP],
+            p[P_WAP],
+            p[P_WMP],
+            p[P_WENDP],
+            cyl[c, C_TH0D],
+            p[P_WDD],
+            p[P_WAD],
+            p[P_WMD],
+            p[P_WENDD],
+        )
+        qin = heat_release_rate(cyl[c, C_MF], p[P_LHV], p[P_ETAC], xb, w)  # eq. (28)
+        dq += qin
+    mc = x[X_P0 + ncyl + c]
+    tg = gas_temperature(pc, v, mc, p[P_RGAS])  # eq. (21)
+    if hl:
+        # eq. (34); the combustion term only while burning (Woschni: cg = 0 in compression)
+        u_comb = 0.0
+        if cyl[c, C_BURN] > 0.5:
+            pmot = polytropic_pressure(cyl[c, C_PREF], cyl[c, C_VREF], v, gam)  # P* from eq. (12)
+            u_comb = woschni_combustion_velocity(p[P_WC2], vd, cyl[c, C_TREF], cyl[c, C_PREF], cyl[c, C_VREF], pc, pmot)
+        ug = woschni_gas_velocity(mean_piston_speed(w, p[P_STROKE]), p[P_WC1], u_comb)
+        if ug > 0.0:
+            hg = woschni_coefficient(p[P_WOSK], pc * 1e-5, tg, ug)  # eq. (33)
+            ag = wall_area(xpis, p[P_BORE], apis, vcl)
+            dq -= wall_heat_rate(ag, hg, tg, wall_temperature_K(t_cool, p[P_TWRISE]))  # eq. (32)
+    dp = pressure_rate(pc, v, dv, dq, gam)  # eq. (27)
+    mdot = 0.0
+    if aleak > 0.0:  # leak-down / blow-by past the rings, eq. (27a)-(27b)
+        mdot = ring_leak_flow(pc, tg, pamb, t_case, aleak, gam, p[P_RGAS])
+        dp += leak_pressure_rate(mdot, tg, t_case, v, gam, p[P_RGAS])
+    dx[X_P0 + c] = dp
+    dx[X_P0 + ncyl + c] = -mdot
+    return tau_c, qin
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _rhs_tail(
+    x: np.ndarray,
+    u: np.ndarray,
+    p: np.ndarray,
+    ocv_x: np.ndarray,
+    ocv_y: np.ndarray,
+    eff_x: np.ndarray,
+    eff_y: np.ndarray,
+    aux: np.ndarray,
+    dx: np.ndarray,
+    out: np.ndarray,
+    tau_ind: float,
+    sum_pg: float,
+    j_rec: float,
+    rec_w2: float,
+    q_in_total: float,
+) -> None:
+    """:func:`rhs_sc` after the cylinders: friction, belt, electrical network, starter, crank
+    dynamics and coolant, eq. (6)-(10), (17)-(18), (37)-(40); the outputs into ``out``."""
+    w = x[X_OMEGA]
+    t_cool = x[X_T_COOL]
+    t_amb = u[U_T_AMB]
 
     # --- friction, eq. (17)-(18); the pumps' drag (tau_L >= 0) opposes motion like friction
     k1, k2, k3 = friction_coefficients(t_cool, p)
