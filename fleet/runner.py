@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
+import dask
 from distributed import WorkerPlugin
 
 from fleet.store import Store
@@ -42,16 +43,42 @@ from fleet.task import run_batch, warm_up
 
 log = logging.getLogger(__name__)
 
-__all__ = ["WarmPlant", "run_study", "StudyResult", "open_client", "batches"]
+__all__ = ["WarmPlant", "run_study", "StudyResult", "open_client", "batches", "WORKER_CONFIG"]
+
+#: Dask settings of the embedded cluster (scheduler, nannies, workers): no statistical profiler
+#: (it samples every thread's stack every 10 ms), no GIL monitor, and the event-loop tick, system
+#: monitor and memory monitor at a slower pace. A simulation task holds the GIL, so every wake-up of
+#: a worker's other threads takes the GIL from it; with Dask's defaults the worker's other threads
+#: used ~12 % of the task's CPU again (~7 % without the profiler). The dashboard still works, without
+#: its profile page. An existing cluster's processes take these from their own environment
+#: (DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False ...; README "Fleet studies").
+WORKER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.gil.enabled": False,
+    "distributed.admin.tick.interval": "500ms",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "500ms",
+}
+
+
+_WARM = False  # this process has run warm_up (WarmPlant.setup)
 
 
 class WarmPlant(WorkerPlugin):
-    """Dask worker plugin: compile or load the plant once per worker process, before any task."""
+    """Dask worker plugin: compile or load the plant once per worker process, before any task.
+
+    Once per process: registering the plugin again (every ``run_study`` on the same client
+    does) makes Dask run ``setup`` again, and a second warm-up would sit inside the study's
+    time on every worker."""
 
     name = "ess-fleet-warm-plant"
 
     def setup(self, worker: Any) -> None:  # noqa: ARG002
+        global _WARM
+        if _WARM:
+            return
         s = warm_up()
+        _WARM = True
         log.info("ess fleet: worker warm in %.1f s", s)
 
     def teardown(self, worker: Any) -> None:  # noqa: ARG002
@@ -82,14 +109,15 @@ def open_client(scheduler: str | None = None, workers: int | None = None, dashbo
     if scheduler:
         return Client(scheduler, timeout="30s")
     n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(
-        n_workers=n,
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        dashboard_address="127.0.0.1:0" if dashboard else None,
-        silence_logs=logging.ERROR,
-    )
+    with dask.config.set(WORKER_CONFIG):  # the Nanny hands the config to its worker process
+        cluster = LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address="127.0.0.1:0" if dashboard else None,
+            silence_logs=logging.ERROR,
+        )
     return Client(cluster)
 
 

@@ -9,7 +9,8 @@ serial reference is taken in the same minutes as the parallel runs (the machine 
 * ``machine_hours_per_core_hour`` = simulated ESS-on machine-hours / (wall x workers) on 2
   workers (each run also simulates its ESS-off twin: the fuel reference).
 * ``per_task_overhead_s`` = (wall on 1 worker - serial wall) / runs: scheduling,
-  serialisation, the Parquet write, per task.
+  serialisation, the Parquet write, per task; ``per_task_cpu_overhead_s`` the same in CPU
+  seconds of the worker process (its Dask threads included) against the serial pass's.
 * ``parallel_efficiency_2`` = serial wall / (2 x wall on 2 workers), serial = the mean of the
   two serial passes; the cluster start and the workers' warm-up are outside the timed part.
 * ``cpu_share_of_wall_2`` = the tasks' CPU seconds on the 2 workers / (2 x wall): how much of
@@ -29,8 +30,10 @@ from typing import Any
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--runs", type=int, default=8, help="runs per pass (default 8)")
-    p.add_argument("--run-s", type=float, default=300.0, help="simulated seconds per run (default 300)")
+    # 12 tasks of 200 s: on 2 workers the last task's tail (one worker idle while the other
+    # finishes) is a smaller share of the pass than with 8 tasks of 300 s, for the same work
+    p.add_argument("--runs", type=int, default=12, help="runs per pass (default 12)")
+    p.add_argument("--run-s", type=float, default=200.0, help="simulated seconds per run (default 200)")
     p.add_argument("--scenario", default="idle-heavy", help="scenario (default idle-heavy)")
 
 
@@ -100,6 +103,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "machine_hours_per_core_hour_serial": hours / (ser / 3600.0),
         "machine_hours_per_core_hour": hours / (2 * w2 / 3600.0),
         "per_task_overhead_s": (w1 - ser) / len(specs),
+        "per_task_cpu_overhead_s": (task_cpu[1] - 0.5 * (c1 + c2)) / len(specs),
         "parallel_efficiency_1": ser / w1,
         "parallel_efficiency_2": ser / (2 * w2),
         "serial_cpu_s": [c1, c2],
