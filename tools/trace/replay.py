@@ -150,7 +150,7 @@ def replay(
             node.on_frame(frame_to_message(fr))
             if fid == crank_id:
                 rep.steps += 1
-                out: list[can.Message] = node.tick(ts)
+                out: list[can.Message] = node.tick()
                 for m in out:
                     md = codec.by_id.get(m.arbitration_id)
                     if md is None:
