@@ -178,8 +178,7 @@ def scenario_path(name: str) -> Path:
 
 def run_scenario_pair(name: str, out: Path, *, trace_path: Path | None = None, duration_s: float | None = None) -> dict[str, Any]:
     """Run a scenario with the ESS and without; write metrics.json, report.md, plots (and a trace)."""
-    import can
-
+    from ess.tracetime import sim_trace_writer
     from plant_sim.operator import load_scenario
     from sim.report import write_report
     from sim.scenario import run_scenario
@@ -190,7 +189,7 @@ def run_scenario_pair(name: str, out: Path, *, trace_path: Path | None = None, d
     writer = None
     if trace_path is not None:
         trace_path.parent.mkdir(parents=True, exist_ok=True)
-        writer = can.Logger(str(trace_path))
+        writer = sim_trace_writer(str(trace_path))  # epoch stamps: 2026-01-01T00:00:00Z + simulated time
     try:
         # A recorded trace must keep every message at its DBC cycle time, so the traced
         # run takes 2 ms steps throughout (no coarse steps in steady stretches).

@@ -189,6 +189,7 @@ def run_experiment(
     """
     from sim.build import build
     from sim.loop import key_start_operator, run_closed_loop
+    from ess.tracetime import EpochOffsetListener
     from tools.trace.io import open_writer
 
     spec = RUNS[run]
@@ -200,7 +201,7 @@ def run_experiment(
     path = out / spec.file_name
     codec = load_codec()
     initial = InitialConditions(coolant_temp_C=spec.coolant_C, ambient_temp_C=spec.coolant_C, soc=spec.soc)
-    writer = open_writer(path)
+    writer = EpochOffsetListener(open_writer(path))  # epoch stamps: 2026-01-01T00:00:00Z + simulated time
     try:
         # the supervisor's key handling: key to START at BENCH_KEY_S for 0.3 s, then RUN
         operator = key_start_operator(t_key_s=BENCH_KEY_S, hold_s=0.3, ambient_temp_C=spec.coolant_C)

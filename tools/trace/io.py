@@ -1,4 +1,4 @@
-"""Reading and writing bus traces: candump ``-L`` logs, Vector ``.asc`` and ``.blf``.
+"""Reading and writing bus traces: candump ``-L`` logs, Vector ``.asc`` and ``.blf``, ASAM MDF4 ``.mf4``.
 
 The format is chosen from the file extension, as python-can does:
 
@@ -9,7 +9,14 @@ The format is chosen from the file extension, as python-can does:
   per line, the slow part of reading a long trace (``ess bench trace`` times
   both), so :func:`iter_candump` parses the lines itself into plain tuples;
 * ``.asc`` / ``.blf`` - python-can's readers and writers (slower, but these
-  formats are not on the hot path of a 1-hour trace here).
+  formats are not on the hot path of a 1-hour trace here);
+* ``.mf4`` - ASAM MDF 4.10 bus logging (``CAN_DataFrame`` groups), python-can's
+  MF4 reader and writer on asammdf; the file's start time is the first frame's
+  whole second, so a frame's absolute time survives the round trip.
+
+Several files, or a rotated set (``OUT_000.log``, ``OUT_001.log``, ... as
+``ess trace record --rotate-*`` writes it), are read in order as one trace by
+:func:`iter_traces` (:func:`expand_traces` names the parts).
 
 Every reader yields :data:`Frame` tuples, the one representation the trace
 tools share::
@@ -24,8 +31,12 @@ built two million times for a 1-hour trace.
 from __future__ import annotations
 
 import binascii
+import gc
+import glob
 import logging
 import os
+import re
+import sys
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -46,7 +57,7 @@ Frame = tuple[float, int, bool, int, int, bytes]
 CAN_ERR_FLAG = 0x20000000
 CAN_ERR_BUSERROR = 0x00000080
 
-SUFFIXES = (".log", ".asc", ".blf")
+SUFFIXES = (".log", ".asc", ".blf", ".mf4")
 
 #: How far a timestamp may go back from the latest one before the trace is rejected as corrupt
 #: (a concatenated or clock-stepped file).  Engineering judgement: frames received on different
@@ -67,7 +78,7 @@ def _bad_time(path: object, where: str, ts: float, latest: float, tol: float) ->
 
 
 def trace_format(path: str | Path) -> str:
-    """The trace format of ``path`` from its extension: ``log``, ``asc`` or ``blf``."""
+    """The trace format of ``path`` from its extension: ``log``, ``asc``, ``blf`` or ``mf4``."""
     suffix = Path(path).suffix.lower()
     if suffix not in SUFFIXES:
         raise TraceError(f"{path}: unknown trace format {suffix or '(no extension)'!r}; use one of {', '.join(SUFFIXES)}")
@@ -249,14 +260,37 @@ def frame_to_message(frame: Frame, channel: Any = None) -> can.Message:
     )
 
 
+def _open_reader(path: Path) -> can.io.MessageReader:
+    if path.suffix.lower() != ".mf4":
+        return can.LogReader(str(path))
+    # asammdf leaves a half-built object behind when a file is not MDF: its __del__ then prints
+    # a traceback ("Exception ignored in ...") to stderr.  The error raised here says it in one line.
+    old = sys.unraisablehook
+    sys.unraisablehook = lambda _u: None
+    why = None
+    try:
+        return can.io.MF4Reader(str(path))
+    except OSError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - asammdf's assorted errors on a corrupt file
+        why = str(exc) or type(exc).__name__
+    finally:
+        if why is not None:  # the exception (and with it the half-built object) is gone here
+            gc.collect()
+        sys.unraisablehook = old
+    raise TraceError(f"cannot read trace {path}: not a readable MDF4 file ({why})")
+
+
 def _iter_python_can(path: Path, progress: Progress | None, tol: float = BACKSTEP_TOLERANCE_S) -> Iterator[Frame]:
     n = 0
     latest = -_INF
     floor = _FIRST_FLOOR
     try:
-        reader = can.LogReader(str(path))
+        reader = _open_reader(path)
     except OSError as exc:
         raise TraceError(f"cannot read trace {path}: {exc.strerror or exc}") from None
+    except TraceError:
+        raise
     except Exception as exc:  # python-can raises assorted errors on a corrupt header
         raise TraceError(f"cannot read trace {path}: {exc}") from None
     try:
@@ -291,7 +325,7 @@ def iter_trace(path: str | Path, progress: bool | Progress = False) -> Iterator[
     Parameters
     ----------
     path
-        ``.log`` (candump ``-L``), ``.asc`` or ``.blf``.
+        ``.log`` (candump ``-L``), ``.asc``, ``.blf`` or ``.mf4``.
     progress
         True to show a progress bar on a terminal (see :class:`Progress`).
 
@@ -302,13 +336,7 @@ def iter_trace(path: str | Path, progress: bool | Progress = False) -> Iterator[
         timestamp that is not finite or more than :data:`BACKSTEP_TOLERANCE_S` before the latest.
     """
     p = Path(path)
-    fmt = trace_format(p)
-    if p.is_dir():
-        raise TraceError(f"{p}: is a directory; a trace file ({', '.join(SUFFIXES)}) is needed")
-    if not p.exists():
-        raise TraceError(f"{p}: trace file does not exist")
-    if not p.is_file():
-        raise TraceError(f"{p}: not a regular file; a trace file ({', '.join(SUFFIXES)}) is needed")
+    fmt = _check_file(p)
     if progress is True:
         total = os.path.getsize(p) if fmt == "log" else 0
         progress = Progress(total, f"reading {p.name}")
@@ -318,20 +346,141 @@ def iter_trace(path: str | Path, progress: bool | Progress = False) -> Iterator[
     return _iter_python_can(p, prog)
 
 
+_PART = re.compile(r"^(?P<stem>.*)_(?P<n>\d{3,})$")
+
+
+def _part_key(p: Path) -> tuple[str, str, int] | None:
+    m = _PART.match(p.stem)
+    return None if m is None else (str(p.parent / m["stem"]), p.suffix.lower(), int(m["n"]))
+
+
+def rotated_parts(path: str | Path) -> list[Path]:
+    """The parts ``STEM_000.ext``, ``STEM_001.ext``, ... of the rotated set ``STEM.ext``, in number order
+    (empty when there is none)."""
+    p = Path(path)
+    parts = []
+    if p.parent.is_dir():
+        for q in p.parent.glob(f"{glob.escape(p.stem)}_*{glob.escape(p.suffix)}"):
+            k = _part_key(q)
+            if k is not None and k[0] == str(p.parent / p.stem) and q.suffix == p.suffix:
+                parts.append((k[2], q))
+    return [q for _, q in sorted(parts)]
+
+
+def expand_traces(paths: Iterable[str | Path]) -> list[Path]:
+    """The trace files named by ``paths``, in reading order.
+
+    A name that does not exist but is the base name of a rotated set (``OUT.log`` for
+    ``OUT_000.log``, ``OUT_001.log``, ...) stands for the whole set.  When every name given is a
+    part of one rotated set (a shell glob ``OUT_*.log``), the parts are read in number order
+    (the glob's order puts ``OUT_1000`` before ``OUT_101``).  Each file is checked (exists, a
+    regular file, a known format, readable) before any is read, so a bad part is reported
+    before output starts.
+
+    Raises
+    ------
+    TraceError
+        No name at all, or a file that is missing, not a file, unreadable or of unknown format.
+    """
+    out: list[Path] = []
+    for a in paths:
+        p = Path(a)
+        if not p.exists() and p.suffix.lower() in SUFFIXES:
+            parts = rotated_parts(p)
+            if parts:
+                out.extend(parts)
+                continue
+        out.append(p)
+    if not out:
+        raise TraceError("no trace file given")
+    keys = [_part_key(p) for p in out]
+    if len(out) > 1 and all(k is not None for k in keys) and len({(k[0], k[1]) for k in keys}) == 1:  # type: ignore[index]
+        out = [p for _, p in sorted(zip([k[2] for k in keys], out, strict=True))]  # type: ignore[index]
+    for p in out:
+        _check_file(p)
+    return out
+
+
+def _check_file(p: Path) -> str:
+    fmt = trace_format(p)
+    if p.is_dir():
+        raise TraceError(f"{p}: is a directory; a trace file ({', '.join(SUFFIXES)}) is needed")
+    if not p.exists():
+        raise TraceError(f"{p}: trace file does not exist")
+    if not p.is_file():
+        raise TraceError(f"{p}: not a regular file; a trace file ({', '.join(SUFFIXES)}) is needed")
+    if not os.access(p, os.R_OK):
+        raise TraceError(f"cannot read trace {p}: permission denied")
+    return fmt
+
+
+def iter_traces(paths: Iterable[str | Path], progress: bool = False, tol: float = BACKSTEP_TOLERANCE_S) -> Iterator[Frame]:
+    """Frames of several trace files (see :func:`expand_traces`) in order, as one trace.
+
+    A file whose first timestamp is more than ``tol`` before the last one of the file before
+    it is out of order (or from another recording): a :class:`TraceError` naming both.
+    """
+    files = expand_traces(paths)  # now: a bad part is reported before any frame is read
+    if len(files) == 1:
+        return iter_trace(files[0], progress=progress)
+    return _iter_files(files, progress, tol)
+
+
+def _iter_files(files: list[Path], progress: bool, tol: float) -> Iterator[Frame]:
+    latest = -_INF
+    prev: Path | None = None
+    for p in files:
+        first = True
+        for fr in iter_trace(p, progress=progress):
+            if first:
+                first = False
+                if fr[0] < latest - tol:
+                    raise TraceError(
+                        f"{p}: starts at {fr[0]:.6f}, {latest - fr[0]:.3f} s before the end of {prev} ({latest:.6f}): "
+                        "files out of order or not one recording"
+                    )
+            if fr[0] > latest:
+                latest = fr[0]
+            yield fr
+        prev = p
+
+
 def read_messages(path: str | Path) -> Iterator[can.Message]:
     """A trace as :class:`can.Message` objects (for code that needs python-can's type)."""
     for fr in iter_trace(path):
         yield frame_to_message(fr)
 
 
+class MF4Writer(can.io.MF4Writer):
+    """python-can's MDF4 bus-logging writer with the file's start time at the first frame's whole
+    second (python-can's own takes the wall clock at opening, so a converted or simulated
+    trace would be stored relative to an unrelated instant)."""
+
+    def __init__(self, file: str, **kwargs: Any) -> None:
+        super().__init__(file, **kwargs)
+        self._started = False
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if not self._started and msg.timestamp is not None:
+            from datetime import datetime, timezone
+
+            start = float(int(msg.timestamp // 1))
+            self._mdf.header.start_time = datetime.fromtimestamp(start, tz=timezone.utc)
+            self.last_timestamp = self._start_time = start
+            self._started = True
+        super().on_message_received(msg)
+
+
 def open_writer(path: str | Path, channel: str = "vcan0") -> can.io.MessageWriter:
-    """python-can's writer for ``path``'s extension (``.log``, ``.asc``, ``.blf``)."""
+    """python-can's writer for ``path``'s extension (``.log``, ``.asc``, ``.blf``, ``.mf4``)."""
     fmt = trace_format(path)
     try:
         if fmt == "log":
             return can.io.CanutilsLogWriter(str(path), channel=channel)
         if fmt == "asc":
             return can.io.ASCWriter(str(path))
+        if fmt == "mf4":
+            return MF4Writer(str(path))
         return can.io.BLFWriter(str(path))
     except OSError as exc:
         raise TraceError(f"cannot write trace {path}: {exc.strerror or exc}") from None

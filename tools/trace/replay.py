@@ -3,7 +3,13 @@
 Every plant frame of the trace (DBC sender ``PLANT``) is fed in file order to a
 fresh supervisor node (``supervisor.node.SupervisorNode``) with
 ``node.on_frame(msg)``; after each ``PLANT_CRANK`` (one plant control step)
-``node.tick(frame timestamp)`` runs the supervisor once and returns its frames.
+``node.tick()`` runs the supervisor once and returns its frames - exactly as the
+in-process loop (``sim/loop.py``) and the supervisor process do.  The node keeps
+its own time as it does there: in lockstep (the default, and every in-process
+run) from the plant's ``PlantStep`` counter (``time_source="step"``), in real
+time from the frames' stamps (``time_source="frame"``).  So neither the
+microsecond rounding of a candump log's stamps nor the wall-clock stamps of a
+lockstep run recorded on a real bus change a decision.
 The recorded supervisor frames are the reference:
 
 * ``SUP_ENGINE_CMD`` is matched by ``StepEcho``: the replayed command answering
@@ -14,7 +20,10 @@ The recorded supervisor frames are the reference:
 Signals are compared as decoded physical values; ``Crc`` and ``Counter`` are
 left out (a counter's phase depends on when recording started).  A step whose
 recorded command is absent, or a recorded command no replayed step answers, is
-a difference too.  Time comes from the trace only.
+a difference too - except a recorded *safe* command (starter off, no fuel) that
+answers no step: the supervisor process sends those before it hears the plant,
+while a lockstep plant is silent and on shutdown; they are counted
+(``unsolicited_safe_commands``), not compared.  Time comes from the trace only (its step counter or its stamps).
 """
 
 from __future__ import annotations
@@ -54,6 +63,10 @@ class ReplayReport:
     differing_frames: dict[str, int] = field(default_factory=lambda: {CMD: 0, STATUS: 0})
     differences: list[Difference] = field(default_factory=list)
     per_signal: dict[str, dict[str, float]] = field(default_factory=dict)  # "MSG.Sig" -> {"count", "max_abs"}
+    #: recorded safe commands (starter off, no fuel) that answer no replayed step: the supervisor
+    #: process's hellos before it hears the plant, its repeats while a lockstep plant is silent and
+    #: its last word on shutdown (supervisor/process.py) - not decisions of a step, so not differences
+    unsolicited_safe: int = 0
 
     @property
     def total(self) -> int:
@@ -66,6 +79,7 @@ class ReplayReport:
             "compared": self.compared,
             "differing_frames": self.differing_frames,
             "per_signal": self.per_signal,
+            "unsolicited_safe_commands": self.unsolicited_safe,
             "differences": [asdict(d) for d in lst],
             "differences_listed": len(lst),
             "differences_total": len(self.differences),
@@ -110,6 +124,11 @@ class _Comparer:
     def missing(self, name: str, ts: float, step: int | None, which: str) -> None:
         self.rep.differences.append(Difference(name, ts, step, which))
         self.rep.differing_frames[name] += 1
+
+
+def _is_safe(cmd: Mapping[str, Any]) -> bool:
+    """The safe engine command: starter off (no torque, solenoid open), no injection, no fuel."""
+    return not cmd["InjectionEnable"] and not cmd["SolenoidCmd"] and cmd["StarterTorqueCmd"] == 0 and cmd["FuelMassCmd"] == 0
 
 
 def replay(
@@ -171,7 +190,9 @@ def replay(
             vals = _values(codec, CMD, data)
             echo = int(vals["StepEcho"])
             got = pending.pop(echo, None)
-            if got is None:
+            if got is None and _is_safe(vals):
+                rep.unsolicited_safe += 1
+            elif got is None:
                 cmp_.missing(CMD, ts, echo, "missing_replayed")
             else:
                 cmp_.compare(CMD, ts, echo, vals, got[1])
@@ -193,17 +214,35 @@ def replay(
     return rep
 
 
-def default_node_factory() -> Callable[[], Any]:
-    """``SupervisorNode.from_config`` from ``supervisor/node.py``.
+def default_node_factory(
+    *,
+    controllers: tuple[str, ...] = (),
+    ess: tuple[str, ...] = (),
+    node: tuple[str, ...] = (),
+    mode: str = "lockstep",
+    codec: MessageCodec | None = None,
+) -> Callable[[], Any]:
+    """``SupervisorNode.from_config`` from ``supervisor/node.py`` with the recorded supervisor's
+    configuration files (as ``ess supervisor --controllers/--ess-config/--node-config`` take them)
+    and its timing ``mode`` (``lockstep``: time from ``PlantStep``; ``realtime``: frame stamps).
 
     Raises
     ------
     ModuleNotFoundError
         ``supervisor.node`` does not exist (yet).
     """
-    from supervisor.node import SupervisorNode  # the lead's module
+    from functools import partial
 
-    return SupervisorNode.from_config
+    from supervisor.node import SupervisorNode
+
+    return partial(
+        SupervisorNode.from_config,
+        controllers=controllers,
+        ess=ess,
+        node=node,
+        codec=codec,
+        time_source="step" if mode == "lockstep" else "frame",
+    )
 
 
 def format_replay(rep: ReplayReport, max_listed: int = 30) -> str:
@@ -211,6 +250,8 @@ def format_replay(rep: ReplayReport, max_listed: int = 30) -> str:
         f"{rep.steps} plant steps replayed; compared {rep.compared[CMD]} {CMD} and {rep.compared[STATUS]} {STATUS} frames",
         f"differing frames: {CMD} {rep.differing_frames[CMD]}, {STATUS} {rep.differing_frames[STATUS]}",
     ]
+    if rep.unsolicited_safe:
+        lines.append(f"{rep.unsolicited_safe} recorded safe {CMD} answering no step (hello, silence or shutdown of the supervisor process): not compared")
     for key, ps in sorted(rep.per_signal.items()):
         lines.append(f"  {key:<36} {int(ps['count']):>7} differences, max |diff| {ps['max_abs']:g}")
     if rep.differences:
