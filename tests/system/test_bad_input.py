@@ -109,6 +109,18 @@ def f(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     out["trace_dir"] = d / "tracedir.log"
     out["trace_blf"] = d / "junk.blf"
     out["trace_ext"] = d / "trace.txt"
+    # MDF4 and rotated sets (issue 19)
+    (d / "junk.mf4").write_bytes(b"MDF     4.10    " + b"\x00" * 300)
+    good_mf4 = d / "good.mf4"
+    trace_io.write_messages(good_mf4, synth_messages(load_codec(), 0.5))
+    (d / "trunc.mf4").write_bytes(good_mf4.read_bytes()[:2000])
+    out["trace_mf4"], out["trace_mf4_trunc"] = d / "junk.mf4", d / "trunc.mf4"
+    for n in ("gap_000", "gap_002", "bad_000", "dpart_000"):
+        (d / f"{n}.log").write_text(good.read_text())
+    (d / "bad_001.log").write_text(lines[-1] + "\nthis is not candump\n")
+    (d / "dpart_001.log").mkdir()
+    out["trace_gap"], out["set_bad"], out["set_bad_part"] = d / "gap.log", d / "bad.log", d / "bad_001.log"
+    out["set_dir"], out["set_dir_part"] = d / "dpart.log", d / "dpart_001.log"
     out["out"] = d / "out"
     return out
 
@@ -307,6 +319,8 @@ TRACE_COMMANDS: dict[str, list[str]] = {
     "trace-plot": ["trace", "plot", "TRACE", "-s", "EngineSpeedHr", "-o", "{tmp}/p.png"],
     "trace-replay": ["trace", "replay", "TRACE"],
     "trace-record": ["trace", "record", "{tmp}/copy.log", "--from-file", "TRACE"],
+    "trace-convert": ["trace", "convert", "TRACE", "{tmp}/conv.mf4"],
+    "trace-export": ["trace", "export", "TRACE", "--mf4", "{tmp}/exp.mf4"],
 }
 BAD_TRACE = {
     "missing": ("trace_missing", "does not exist"),
@@ -316,6 +330,9 @@ BAD_TRACE = {
     "backward-timestamp": ("trace_backwards", ":3: timestamp"),
     "corrupt-blf": ("trace_blf", "junk.blf"),
     "unknown-format": ("trace_ext", "unknown trace format"),
+    "corrupt-mf4": ("trace_mf4", "not a readable MDF4 file"),
+    "truncated-mf4": ("trace_mf4_trunc", "not a readable MDF4 file"),
+    "rotated-set-gap": ("trace_gap", "rotated set has no part gap_001.log"),
 }
 
 
@@ -335,7 +352,17 @@ def test_empty_trace_is_an_error_for_check(f: dict[str, Path], tmp_path: Path, k
     check(f, Row(["trace", "check", f"@trace_{kind}", "--json"], errors.EXIT_INPUT, [f"@trace_{kind}"]), tmp_path)
 
 
-@pytest.mark.parametrize("cmd", ["trace-decode", "trace-busload", "trace-record"])
+@pytest.mark.parametrize("cmd", list(TRACE_COMMANDS))
+def test_bad_part_of_a_rotated_set(f: dict[str, Path], tmp_path: Path, cmd: str) -> None:
+    """A rotated set (OUT.log = OUT_000.log, OUT_001.log ...) with a corrupt part or a part that is a directory."""
+    rows = {
+        "corrupt-part": Row([("@set_bad" if a == "TRACE" else a) for a in TRACE_COMMANDS[cmd]], errors.EXIT_INPUT, ["@set_bad_part", ":2: not a candump -L line"]),
+        "directory-part": Row([("@set_dir" if a == "TRACE" else a) for a in TRACE_COMMANDS[cmd]], errors.EXIT_INPUT, ["@set_dir_part", "is a directory"]),
+    }
+    check_all(f, rows, tmp_path)
+
+
+@pytest.mark.parametrize("cmd", ["trace-decode", "trace-busload", "trace-record", "trace-convert", "trace-export"])
 def test_empty_trace_is_a_notice_elsewhere(f: dict[str, Path], tmp_path: Path, cmd: str) -> None:
     argv = [str(f["trace_empty"]) if a == "TRACE" else a.replace("{tmp}", str(tmp_path)) for a in TRACE_COMMANDS[cmd]]
     r = subprocess.run([*ESS, *argv], capture_output=True, text=True, timeout=120, cwd=tmp_path)
@@ -409,4 +436,7 @@ def test_closed_pipe_ends_quietly(f: dict[str, Path], cmd: str) -> None:
 def test_usage_errors_are_one_line_with_exit_2(f: dict[str, Path], tmp_path: Path) -> None:
     check(f, Row(["start", "--soc", "nan", "--out", "{tmp}/s"], errors.EXIT_USAGE, ["--soc = nan outside"]), tmp_path)
     check(f, Row(["trace", "busload", "@good", "--bitrate-bps", "5"], errors.EXIT_USAGE, ["--bitrate-bps 5 outside"]), tmp_path)
+    check(f, Row(["trace", "busload", "@good", "--bitrate", "5"], errors.EXIT_USAGE, ["--bitrate 5 outside"]), tmp_path)
+    check(f, Row(["trace", "export", "@good", "--mf4", "{tmp}/x.csv"], errors.EXIT_USAGE, ["must end in .mf4"]), tmp_path)
+    check(f, Row(["trace", "convert", "@good", "@good"], errors.EXIT_USAGE, ["@good", "would overwrite an input"]), tmp_path)
     check(f, Row(["trace", "check", "@good", "--max", "nosuch=1"], errors.EXIT_USAGE, ["--max expects KIND=N"]), tmp_path)

@@ -63,7 +63,7 @@ def export_mf4(frames: Iterable[Frame], codec: MessageCodec, out: str | Path, se
             continue
         if t0 is None:
             t0 = float(int(t // 1))
-        ts[m].append(t - t0)
+        ts[m].append(round(t - t0, 6))  # the traces' resolution: 1 us (the epoch float holds ~0.24 us)
         raws[m].append(codec.decode_raw(md, data))
     mdf = MDF(version="4.10")
     start = t0 if t0 is not None else 0.0

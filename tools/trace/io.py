@@ -388,6 +388,13 @@ def expand_traces(paths: Iterable[str | Path]) -> list[Path]:
         if not p.exists() and p.suffix.lower() in SUFFIXES:
             parts = rotated_parts(p)
             if parts:
+                nums = [_part_key(q)[2] for q in parts]  # type: ignore[index]
+                gap = next((n for i, n in enumerate(range(nums[0], nums[0] + len(nums))) if nums[i] != n), None)
+                if gap is not None:
+                    raise TraceError(
+                        f"{p}: rotated set has no part {p.stem}_{gap:03d}{p.suffix} between {parts[0].name} and {parts[-1].name}; "
+                        "name the parts to read them anyway"
+                    )
                 out.extend(parts)
                 continue
         out.append(p)
