@@ -223,10 +223,16 @@ def test_expand_traces_orders_a_rotated_set_by_number(tmp_path: Path) -> None:
     for n, idx in zip(names, chunks, strict=True):
         trace_io.write_candump(tmp_path / f"{n}.log", [frames[i] for i in idx])
     want = [tmp_path / f"{n}.log" for n in names]
-    assert trace_io.expand_traces([tmp_path / "OUT.log"]) == want
     shell_glob = sorted(tmp_path.glob("OUT_*.log"))  # what `OUT_*.log` gives: _1000 before _101
     assert shell_glob != want and trace_io.expand_traces(shell_glob) == want
-    assert [f[5] for f in trace_io.iter_traces([tmp_path / "OUT.log"])] == [f[5] for f in frames]
+    assert [f[5] for f in trace_io.iter_traces(shell_glob)] == [f[5] for f in frames]
+    # the base name stands for the set, which must not miss a part
+    with pytest.raises(trace_io.TraceError, match="OUT.log: rotated set has no part OUT_003.log between OUT_000.log and OUT_1000.log"):
+        trace_io.expand_traces([tmp_path / "OUT.log"])
+    for i in range(12):
+        trace_io.write_candump(tmp_path / f"SET_{i:03d}.log", [frames[i]])
+    assert trace_io.expand_traces([tmp_path / "SET.log"]) == [tmp_path / f"SET_{i:03d}.log" for i in range(12)]
+    assert [f[5] for f in trace_io.iter_traces([tmp_path / "SET.log"])] == [f[5] for f in frames]
     # files that are not one set are read as given; one going back in time is an error naming both
     shutil.copy(tmp_path / "OUT_1000.log", tmp_path / "late.log")
     shutil.copy(tmp_path / "OUT_000.log", tmp_path / "early.log")
@@ -301,7 +307,7 @@ def test_sim_time_stamper_rebuilds_the_step_time() -> None:
         st.on_message_received(_other("PLANT_ELEC", 100.1 + k))  # sent before its step's crank
         st.on_message_received(_crank(step, 100.2 + k))
         st.on_message_received(_other("SUP_ENGINE_CMD", 100.3 + k))  # the answer
-    st.on_message_received(_crank(500, 200.0))  # a restarted plant: goes on one step later
+    st.on_message_received(_crank(30000, 200.0))  # a jump (a restarted plant): goes on one step later
     st.stop()
     t = [round((ts - SIM_EPOCH_S) / 0.002) for ts, _ in sink.got]
     ids = [i for _, i in sink.got]

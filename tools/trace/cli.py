@@ -26,6 +26,7 @@ from ess.jsonout import finite_json
 from ess.bus import add_bus_arguments, open_bus, settings_from_args
 from ess.errors import CheckFailed, TraceError, UserError
 from ess.messages import load_codec
+from ess.proc import raise_receive_buffer
 from tools.progress import Progress
 from tools.trace import io as trace_io
 from tools.trace.busload import format_busload, format_nominal, measure_bus_load, nominal_bus_load
@@ -106,6 +107,9 @@ def _record(args: argparse.Namespace) -> int:
         else:
             assert settings is not None
             bus = open_bus(settings)
+            # a recorder that falls behind a faster-than-real-time lockstep pair must not lose frames
+            # to a full socket buffer (udp_multicast, socketcan): the kernel holds the backlog
+            raise_receive_buffer(bus, args.receive_buffer_bytes)
             try:
                 while True:
                     el = time.monotonic() - t_start
@@ -392,6 +396,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "config/process.toml's [plant] mode is lockstep (wall if no PLANT_CRANK comes)",
     )
     r.add_argument("--log-channel", default="vcan0", help="channel name written in .log lines for frames without one")
+    r.add_argument(
+        "--receive-buffer-bytes",
+        type=int,
+        default=16 * 1024 * 1024,
+        help="socket receive buffer asked for (default 16 MiB, ~20000 queued frames: a lockstep pair runs faster than the recorder)",
+    )
     add_bus_arguments(r)
     r.set_defaults(func=_record)
 
