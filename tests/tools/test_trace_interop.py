@@ -12,8 +12,6 @@
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import shutil
 import signal
@@ -28,6 +26,7 @@ import pytest
 
 from ess.messages import load_codec
 from ess.tracetime import SIM_EPOCH_ISO, SIM_EPOCH_S, EpochOffsetListener
+from tools.process_pair import UDP_ARGS, NetNamespace, module_argv, netns_unavailable_reason, run_pair
 from tools.trace import io as trace_io
 from tools.trace.simtime import MAX_HELD, SimTimeStamper
 
@@ -164,36 +163,45 @@ def test_mf4_bus_logging_round_trip(demo: Path, tmp_path: Path) -> None:
     assert c.returncode == 0 and " 0 fault(s)" in c.stdout.splitlines()[0], c.stdout[-2000:] + c.stderr
 
 
+def _decode_lines(text: str) -> dict[str, tuple[list[float], list[dict[str, str]]]]:
+    """``ess trace decode`` lines by message: stamps and ``Signal=value`` texts."""
+    out: dict[str, tuple[list[float], list[dict[str, str]]]] = {}
+    for line in text.splitlines():
+        ts, name, *cells = line.split()
+        t, rows = out.setdefault(name, ([], []))
+        t.append(float(ts))
+        rows.append(dict(c.split("=", 1) for c in cells))
+    return out
+
+
 def test_mf4_export_read_back_by_asammdf_matches_decode(demo: Path, tmp_path: Path) -> None:
     from asammdf import MDF
 
     out = tmp_path / "decoded.mf4"
     r = ess("trace", "export", str(demo), "--mf4", str(out), "--no-progress")
     assert r.returncode == 0, r.stderr
+    dec = ess("trace", "decode", str(demo), "--no-progress")
+    assert dec.returncode == 0, dec.stderr
+    by_msg = _decode_lines(dec.stdout)
+    assert set(by_msg) == set(CODEC.by_name)  # every message decoded, nothing flagged or unknown
     with MDF(str(out)) as mdf:
         start = mdf.header.start_time.timestamp()
         assert start == SIM_EPOCH_S
         for md in CODEC.by_name.values():
-            dec = ess("trace", "decode", str(demo), "-m", md.name, "--csv", "--no-progress")
-            assert dec.returncode == 0, dec.stderr
-            rows = list(csv.reader(io.StringIO(dec.stdout)))
-            head, body = rows[0], rows[1:]
-            assert body, md.name
-            t_dec = np.array([float(x[0]) for x in body])
-            for j, sd in enumerate(md.signals, start=1):
-                assert head[j].startswith(f"{md.name}.{sd.name}")
+            t_dec, rows = by_msg[md.name]
+            for sd in md.signals:
                 sig = mdf.get(f"{md.name}.{sd.name}")
                 assert (sig.unit or "") == (sd.unit or ""), (md.name, sd.name)
-                assert sig.samples.size == len(body), (md.name, sd.name)
+                assert sig.samples.size == len(rows), (md.name, sd.name)
                 np.testing.assert_allclose(sig.timestamps + start, t_dec, atol=1e-6, rtol=0)
-                cells = [x[j] for x in body]
+                cells = [row[sd.name] for row in rows]
                 if sd.choices:
-                    got = [s.decode() if isinstance(s, bytes) else str(s) for s in sig.samples]
+                    got = [v.decode() if isinstance(v, bytes) else str(v) for v in sig.samples]
                     assert got == cells, (md.name, sd.name)
                 else:
                     want = np.array([np.nan if c == "NA" else float(c) for c in cells])
-                    half_step = 0.5 * 10.0 ** -max(0, len(cells[0].split(".")[1]) if "." in cells[0] else 0)
-                    np.testing.assert_allclose(np.asarray(sig.samples, dtype=float), want, atol=half_step + 1e-9, rtol=0, equal_nan=True)
+                    shown = max((len(c.split(".")[1]) for c in cells if "." in c), default=0)  # decimals decode prints
+                    np.testing.assert_allclose(np.asarray(sig.samples, dtype=float), want, atol=0.5 * 10.0**-shown + 1e-9, rtol=0, equal_nan=True)
         ess_state = mdf.get("SUP_ESS_STATUS.EssState")
         assert {b"RUNNING", b"STOPPED", b"CRANKING"} <= set(ess_state.samples.tolist())
         speed = mdf.get("PLANT_CRANK.EngineSpeedHr")
@@ -253,8 +261,8 @@ def test_check_decode_busload_read_a_rotated_set_as_one_trace(demo: Path, tmp_pa
         got = ess("trace", "check", *argv, "--json", "--no-progress")
         assert got.returncode == 0, got.stderr
         assert json.loads(got.stdout) == json.loads(whole.stdout)
-    one = [ess("trace", "decode", str(p), "-m", "SUP_ESS_STATUS").stdout for p in parts]
-    assert ess("trace", "decode", str(out), "-m", "SUP_ESS_STATUS").stdout == "".join(one)
+    one = ess("trace", "decode", str(demo), "-m", "SUP_ESS_STATUS").stdout
+    assert one.count("\n") == 601 and ess("trace", "decode", str(out), "-m", "SUP_ESS_STATUS").stdout == one
     b1 = ess("trace", "busload", str(demo), "--json", "--no-progress")
     b2 = ess("trace", "busload", *[str(p) for p in parts], "--json", "--no-progress")
     assert json.loads(b1.stdout) == json.loads(b2.stdout)
@@ -332,8 +340,6 @@ def test_epoch_offset_listener_leaves_the_message_as_it_was() -> None:
     EpochOffsetListener(sink, 10.0).on_message_received(m)
     assert sink.got == [(11.5, m.arbitration_id)] and m.timestamp == 1.5
 
-
-from tools.process_pair import UDP_ARGS, NetNamespace, module_argv, netns_unavailable_reason, run_pair  # noqa: E402
 
 _REASON = netns_unavailable_reason()
 
