@@ -97,7 +97,7 @@ def export_mf4(frames: Iterable[Frame], codec: MessageCodec, out: str | Path, se
             )
         mdf.append(sigs, acq_name=m, comment=md.comment or m)
     try:
-        mdf.save(str(out), overwrite=True)
+        mdf.save(str(out), overwrite=True, compression=2)  # transposed + deflate, as python-can writes bus logging
     except OSError as exc:
         raise TraceError(f"cannot write {out}: {exc.strerror or exc}") from None
     finally:
