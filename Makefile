@@ -33,7 +33,8 @@ test-fast: $(STAMP)
 SAFETY_SOURCES := supervisor.stop_start,supervisor.gate,ess.receive,ess.e2e
 SAFETY_TESTS   := tests/ess/test_e2e.py tests/ess/test_receive.py tests/ess/test_receive_edges.py \
                   tests/supervisor/test_ess_starter.py tests/supervisor/test_ess_limits.py \
-                  tests/supervisor/test_ess_coverage.py tests/supervisor/test_gate.py tests/supervisor/test_persist.py tests/supervisor/test_ess_adopt.py
+                  tests/supervisor/test_ess_coverage.py tests/supervisor/test_gate.py tests/supervisor/test_persist.py tests/supervisor/test_ess_adopt.py \
+                  tests/supervisor/stop_start/ tests/ess/receive_path/
 coverage: $(STAMP)
 	COVERAGE_FILE=out/.coverage $(PY) -m coverage run --branch --source=$(SAFETY_SOURCES) -m pytest -q -p no:cacheprovider $(SAFETY_TESTS)
 	COVERAGE_FILE=out/.coverage $(PY) -m coverage report -m --fail-under=100

@@ -90,6 +90,9 @@ class EngineParams:
     refire_speed_min_rpm: float = param(0.0, 2500.0, doc="restart by re-fuelling during run-down above this speed")
     stall_speed_rpm: float = param(0.0, 2500.0)
     rundown_time_max_s: float = param(0.5, 60.0)
+    unexpected_start_speed_rpm: float = param(
+        0.0, 2500.0, doc="an engine the ESS does not turn, once run down to the pinion engagement speed, turning faster than this has started unexpectedly"
+    )
 
 
 @dataclass(frozen=True)
@@ -158,6 +161,10 @@ class EssParams:
                 "need starter.pinion_engage_speed_max_rpm < engine.refire_speed_min_rpm < engine.idle_speed_min_rpm",
             ),
             (e.stall_speed_rpm < e.idle_speed_min_rpm, "engine.stall_speed_rpm must be below engine.idle_speed_min_rpm"),
+            (
+                st.pinion_engage_speed_max_rpm < e.unexpected_start_speed_rpm < e.idle_speed_min_rpm,
+                "need starter.pinion_engage_speed_max_rpm < engine.unexpected_start_speed_rpm < engine.idle_speed_min_rpm",
+            ),
             (
                 st.starter_speed_max_rpm >= e.idle_speed_min_rpm,
                 "starter.starter_speed_max_rpm must reach engine.idle_speed_min_rpm (the ESS starter cranks to idle)",

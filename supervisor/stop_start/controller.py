@@ -31,8 +31,25 @@ CRANKING                  the starter cranks (engaged at <= the pinion engagemen
 HANDOVER                  combustion takes over (after a crank, or a re-fire in run-down)
 START_FAILED              an attempt failed; cool-down, then retry or lockout
 LOCKOUT                   attempts exhausted: starter locked out, fault; key off to reset
-FAULT                     the engine stalled or did not stop after a fuel cut; key off to reset
+FAULT                     the engine stalled, did not stop after a fuel cut, or started
+                          unexpectedly; key off to reset
 ========================  ===================================================================
+
+Engine speed is watched in every state.  RUNNING / IDLE_COUNTDOWN: below the stall speed is a
+fault; STOPPING: still turning after the run-down time is a fault; CRANKING / HANDOVER: the start
+must reach idle in time; and in every state where the ESS does not turn the engine (KEY_OFF with
+the key on, STOPPING, STOPPED, START_FAILED, LOCKOUT), an engine that has run down to the pinion
+engagement speed and then turns faster than ``unexpected_start_speed_rpm`` has started
+unexpectedly (a forged command, a stuck starter): FAULT at that very step, no fuel, starter off,
+the reason in words.
+
+An identifier conflict (``EssInputs.id_conflict``, set by the node while a frame with one of its
+own identifiers arrives from another sender) freezes the ESS decisions: no stop is begun
+(``INPUT_INVALID`` in the inhibit set), no automatic restart or re-fire is begun, a crank under
+way is failed, the starter and the pinion are not permitted (so a key start waits too).  The
+engine request stays what the state has: a running engine keeps running (stopping it is itself
+a decision, and a forger must not be able to stop the machine), a stopped engine stays stopped
+(fuel off) - key off still ends everything, and the unexpected-start and stall watches go on.
 
 Every step: validity of the inputs, the operator quiet timer, "key off ends
 everything", then the handler of the present state (transitions), then the
@@ -71,6 +88,10 @@ __all__ = ["EssController"]
 _OPERATOR_BITS = InhibitReason.OPERATOR_ACTIVE | InhibitReason.NEUTRAL_DELAY
 _RUNNING_STATES = (EssState.RUNNING, EssState.IDLE_COUNTDOWN)
 _LATCHED_STATES = (EssState.FAULT, EssState.LOCKOUT)
+# The states in which the ESS does not turn the engine (KEY_OFF only with the key on): once the
+# engine has run down to the pinion engagement speed in one of them, turning faster than
+# unexpected_start_speed_rpm is an unexpected start (issue 15: a forged command, a stuck starter).
+_ENGINE_STILL_STATES = (EssState.KEY_OFF, EssState.STOPPING, EssState.STOPPED, EssState.START_FAILED, EssState.LOCKOUT)
 _BIT: dict[str, int] = {r.name: int(r.value) for r in InhibitReason if r.name}
 _KEYS = tuple(KeySwitch)
 _START_PHASES = tuple(StartPhase)
@@ -178,6 +199,8 @@ class EssController:
         self.failed_starts = 0
         self._no_stop_until_key_off = False  # conservative start (protection state unknown)
         self._restored: dict[str, object] | None = None  # the snapshot restore() took, until adopt()
+        self._run_down = False  # the engine came down to the engagement speed in this still state
+        self._conflict = False  # the identifier conflict of the last step (its words on each change)
 
     # ------------------------------------------------------------------ helpers
 
@@ -186,6 +209,7 @@ class EssController:
             events.append(f"{self.state.name} -> {state.name}: {why}")
             self.state = state
             self._t_state = t
+            self._run_down = False
 
     def _valid_operator(self, op: OperatorControls) -> bool:
         """:func:`_operator_valid`, once per operator record (it changes once per frame, not per step)."""
@@ -248,6 +272,7 @@ class EssController:
             and inp.engine_speed_rpm <= self.p.starter.pinion_engage_speed_max_rpm
             and inp.t_s >= self._cooldown_until
             and self.state not in _LATCHED_STATES
+            and not inp.id_conflict
         )
 
     def _inhibit(self, inp: EssInputs, invalid: bool) -> InhibitReason:
@@ -260,7 +285,7 @@ class EssController:
         inh = 0
         if inp.inputs_stale:
             inh |= R["INPUT_STALE"]
-        if invalid:
+        if invalid or inp.id_conflict:
             inh |= R["INPUT_INVALID"]
         if not inp.ess_enabled:
             inh |= R["ESS_DISABLED"]
@@ -320,7 +345,9 @@ class EssController:
             InhibitReason.STARTER_PROTECTION: "starter protection (cool-down or lockout)",
             InhibitReason.STOPS_PER_HOUR_CAP: f"{len(self._stop_times)} stops in the last hour (cap {p.stop.stops_per_hour_max})",
             InhibitReason.INPUT_STALE: "an input is stale",
-            InhibitReason.INPUT_INVALID: "an input is invalid",
+            InhibitReason.INPUT_INVALID: "identifier conflict: a frame with this node's identifier came from another sender"
+            if inp.id_conflict
+            else "an input is invalid",
             InhibitReason.FAULT: "a fault is active",
             InhibitReason.ESS_DISABLED: "ESS disabled",
             InhibitReason.KEY_NOT_RUN: f"key {inp.operator.key} not in run",
@@ -420,6 +447,11 @@ class EssController:
         """STOPPING / STOPPED: act on a restart trigger (re-fire, wait, or crank)."""
         p = self.p
         if self._pending is RestartReason.NONE:
+            if inp.id_conflict:
+                if not self._withheld_logged:
+                    events.append("restart triggers not evaluated: identifier conflict (ESS decisions frozen)")
+                    self._withheld_logged = True
+                return
             if invalid or inp.inputs_stale:
                 if not self._withheld_logged:
                     events.append("restart triggers not evaluated: inputs stale or invalid")
@@ -447,7 +479,7 @@ class EssController:
             self._restart_reason = reason
             events.append(f"restart: {words}")
         speed = inp.engine_speed_rpm
-        if self.state is EssState.STOPPING and speed >= p.engine.refire_speed_min_rpm and not invalid and not self._no_refire:
+        if self.state is EssState.STOPPING and speed >= p.engine.refire_speed_min_rpm and not invalid and not self._no_refire and not inp.id_conflict:
             self._refire = True
             self._crank_t0 = None
             self._goto(EssState.HANDOVER, inp.t_s, events, f"re-fire during run-down at {speed:.0f} rpm ({self._pending_text})")
@@ -476,7 +508,8 @@ class EssController:
             elif not self._key_refusal_logged:
                 left = max(0.0, self._cooldown_until - t)
                 events.append(
-                    f"key start refused: engine {speed:.0f} rpm, inputs stale={inp.inputs_stale}, starter cool-down {left:.0f} s left"
+                    f"key start refused: engine {speed:.0f} rpm, inputs stale={inp.inputs_stale}, "
+                    f"identifier conflict={inp.id_conflict}, starter cool-down {left:.0f} s left"
                 )
                 self._key_refusal_logged = True
         elif not invalid and key == KeySwitch.RUN and speed >= self.p.engine.idle_speed_min_rpm:
@@ -529,6 +562,7 @@ class EssController:
             p, t, speed = self.p, inp.t_s, inp.engine_speed_rpm
             if speed <= p.engine.engine_stopped_speed_max_rpm:
                 self._goto(EssState.STOPPED, t, events, f"engine stopped ({speed:.0f} rpm) {t - self._t_state:.2f} s after the fuel cut")
+                self._run_down = True  # (at or below the stopped speed, so below the engagement speed)
             elif t - self._t_state > p.engine.rundown_time_max_s and speed > p.engine.engine_stopped_speed_max_rpm:
                 self._fault_request = "run"
                 self._goto(EssState.FAULT, t, events, f"engine still at {speed:.0f} rpm {t - self._t_state:.1f} s after the fuel cut")
@@ -545,6 +579,8 @@ class EssController:
         crank_time = t - (self._crank_t0 if self._crank_t0 is not None else t)
         if invalid or inp.inputs_stale:
             self._fail_start(inp, events, "inputs stale or invalid during the crank")
+        elif inp.id_conflict:
+            self._fail_start(inp, events, "identifier conflict during the crank: starter off")
         elif inp.start_phase == StartPhase.FAILED:
             self._fail_start(inp, events, f"start manager reports failure at {speed:.0f} rpm")
         elif inp.start_phase == StartPhase.HANDOVER or speed >= p.engine.idle_speed_min_rpm:
@@ -586,6 +622,25 @@ class EssController:
             self._start_crank(inp, RestartReason.RETRY, events, "retry after cool-down")
         return None
 
+    def _watch_unexpected_start(self, inp: EssInputs, events: list[str]) -> None:
+        """A still state (the ESS does not turn the engine): run down to the engagement speed, then
+        turning faster than the unexpected-start speed is a FAULT (no fuel, starter off)."""
+        p, speed = self.p, inp.engine_speed_rpm
+        if self.state is EssState.KEY_OFF and inp.operator.key == KeySwitch.OFF:
+            self._run_down = False  # the driver's own run-down (key off); key off ends every fault anyway
+        elif speed <= p.starter.pinion_engage_speed_max_rpm:
+            self._run_down = True
+        elif self._run_down and speed > p.engine.unexpected_start_speed_rpm:
+            was = self.state.name
+            self._fault_request = "off"
+            self._goto(
+                EssState.FAULT,
+                inp.t_s,
+                events,
+                f"unexpected start: engine turning at {speed:.0f} rpm > {p.engine.unexpected_start_speed_rpm:.0f} rpm in {was} "
+                f"after it had run down, with no start commanded; fuel off, starter off, key off to reset",
+            )
+
     def _on_latched(self, inp: EssInputs, invalid: bool, events: list[str]) -> InhibitReason | None:  # noqa: ARG002
         """LOCKOUT / FAULT: only key off leaves (handled before the handlers)."""
         return None
@@ -626,6 +681,19 @@ class EssController:
             self._off_since = None
             self._no_stop_until_key_off = False
             self._goto(EssState.KEY_OFF, t, events, "key off")
+
+        conflict = bool(inp.id_conflict)
+        if conflict != self._conflict:
+            self._conflict = conflict
+            events.append(
+                "identifier conflict: ESS decisions frozen (no stop, no automatic restart, starter and pinion off; "
+                "a running engine keeps running, a stopped one stays stopped)"
+                if conflict
+                else "identifier conflict cleared: ESS decisions resume"
+            )
+
+        if not invalid and self.state in _ENGINE_STILL_STATES:
+            self._watch_unexpected_start(inp, events)
 
         st = self.state
         inh_handler = self._handlers[st](inp, invalid, events)
@@ -674,6 +742,7 @@ class EssController:
             and speed <= p.starter.starter_speed_max_rpm
             and t - t0 <= p.starter.crank_time_max_s
             and (speed <= p.starter.pinion_engage_speed_max_rpm or self._starter_prev)
+            and not inp.id_conflict
         )
 
     def _engine_request(self) -> EngineRequest:

@@ -32,6 +32,9 @@ SAFETY_TESTS = (
     "tests/supervisor/test_gate.py",
     "tests/supervisor/test_persist.py",
     "tests/supervisor/test_ess_adopt.py",
+    # (directories: new tests go here without changing the list, which would make mutmut rerun everything)
+    "tests/supervisor/stop_start/",
+    "tests/ess/receive_path/",
 )
 
 
