@@ -27,7 +27,7 @@ def test_all_finite_exact_test_when_the_sum_cannot_tell() -> None:
 
 def test_the_same_operator_record_is_checked_once_and_keeps_its_verdict() -> None:
     c, t = stopped()
-    good = inputs(t_s=t + DT)
+    good = inputs(t_s=t + DT, engine_speed_rpm=0.0, start_phase=StartPhase.IDLE)  # (a stopped engine)
     c.update(good)
     assert c._op_checked is good.operator and c._op_valid
     # the same record object again (one PLANT_OPERATOR frame spans several ticks)
