@@ -9,7 +9,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 OUT    ?= out/demo
 
-.PHONY: all venv test test-fast coverage mutation demo bench clean
+.PHONY: all venv test test-fast coverage mutation mutation-resume demo bench clean
 
 all: test
 
@@ -40,11 +40,17 @@ coverage: $(STAMP)
 	COVERAGE_FILE=out/.coverage $(PY) -m coverage report -m --fail-under=100
 
 # Mutation testing of the same modules with mutmut ([tool.mutmut] in pyproject.toml); not part of
-# `make test` (it takes tens of minutes).  Prints the killed share; `mutmut results` lists survivors.
+# `make test`.  From scratch; docs/MUTATION.md has the measured time, the figures per module and
+# every survivor.  `make mutation MUTATION_CHILDREN=1` on a shared machine; `make mutation-resume`
+# keeps mutants/ and reruns only what changed (mutmut 3 tracks changed functions and tests).
+MUTATION_CHILDREN ?= 2
 mutation: $(STAMP)
 	$(PY) -m pip install --quiet -e '.[test,mutation]'
 	rm -rf mutants
-	PATH=$(CURDIR)/$(VENV)/bin:$$PATH $(VENV)/bin/mutmut run --max-children 2
+	$(MAKE) mutation-resume
+mutation-resume: $(STAMP)
+	$(PY) -m pip install --quiet -e '.[test,mutation]'
+	PATH=$(CURDIR)/$(VENV)/bin:$$PATH $(VENV)/bin/mutmut run --max-children $(MUTATION_CHILDREN)
 	PATH=$(CURDIR)/$(VENV)/bin:$$PATH $(VENV)/bin/mutmut results
 
 demo: $(STAMP)
