@@ -88,3 +88,17 @@ def test_restore_reads_each_field_back_from_its_name() -> None:
     assert {k: v for k, v in again.items() if k != "state"} == {k: v for k, v in snap.items() if k not in ("state", "refire")} | {"refire": False}
     assert n._attempts_this_start == 2 and n._lever_seen_engaged is True
     assert n._restart_reason is RestartReason.SOC_LOW
+
+
+def test_the_conservative_start_runs_the_lockout_cool_down_from_the_restore_time() -> None:
+    from supervisor.codes import KeySwitch
+
+    n = EssController(P)
+    n.restore(None, 100.0, conservative=True)
+    snap = n.snapshot(100.0)
+    assert snap["cooldown_left_s"] == P.starter.lockout_cooldown_s and snap["no_stop_until_key_off"] is True
+    out = n.update(inputs(t_s=100.0 + 1.0, key=KeySwitch.START, engine_speed_rpm=0.0, start_phase=StartPhase.IDLE))
+    assert out.state is EssState.KEY_OFF and not out.pinion_engage_permitted
+    assert any("key start refused" in e and f"cool-down {P.starter.lockout_cooldown_s - 1.0:.0f} s left" in e for e in out.events)
+    out = n.update(inputs(t_s=100.0 + P.starter.lockout_cooldown_s, key=KeySwitch.START, engine_speed_rpm=0.0, start_phase=StartPhase.IDLE))
+    assert out.state is EssState.CRANKING
