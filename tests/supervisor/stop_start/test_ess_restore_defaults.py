@@ -1,0 +1,39 @@
+"""restore() of a snapshot that lacks fields (an older layout, a hand-written file): each missing
+field takes the value of a clean first start, and the re-fire's handover time limit is exclusive
+(mutation survivors, docs/MUTATION.md)."""
+
+from __future__ import annotations
+
+import math
+
+from supervisor.codes import EssState, RestartReason, StartPhase
+from supervisor.stop_start.controller import EssController
+from ess_support import inputs, params
+
+P = params()
+
+
+def test_a_snapshot_with_only_its_state_restores_a_clean_protection_state() -> None:
+    n = EssController(P)
+    n.restore({"state": "STOPPED"}, 500.0)
+    assert n._attempts_this_start == 0 and n._cooldown_until == -math.inf and list(n._stop_times) == []
+    assert n._off_since is None and n._lever_seen_engaged is False and n._restart_reason is RestartReason.NONE
+    assert n._no_stop_until_key_off is False
+    assert (n.stops, n.restarts, n.start_attempts, n.failed_starts) == (0, 0, 0, 0)
+    assert n.snapshot(500.0) == {
+        "state": "KEY_OFF", "refire": False, "attempts_this_start": 0, "cooldown_left_s": 0.0, "stop_ages_s": [],
+        "off_age_s": None, "lever_seen_engaged": False, "restart_reason": "NONE", "no_stop_until_key_off": False,
+        "stops": 0, "restarts": 0, "start_attempts": 0, "failed_starts": 0,
+    }
+
+
+def test_the_refire_handover_limit_is_exclusive() -> None:
+    n = EssController(P)
+    n.restore({"state": "RUNNING"}, 1000.0)
+    n.adopt(inputs(t_s=1000.0, engine_speed_rpm=600.0, start_phase=StartPhase.IDLE))
+    assert n.state is EssState.HANDOVER
+    limit = P.starter.handover_time_max_s
+    out = n.update(inputs(t_s=1000.0 + limit, engine_speed_rpm=600.0, start_phase=StartPhase.IDLE))
+    assert out.state is EssState.HANDOVER  # exactly at the limit: still re-firing
+    out = n.update(inputs(t_s=1000.0 + limit + 0.125, engine_speed_rpm=600.0, start_phase=StartPhase.IDLE))
+    assert out.state is EssState.STOPPING and any("re-fire did not catch (600 rpm)" in e for e in out.events)
