@@ -55,7 +55,8 @@ def test_a_refire_and_a_failed_attempt_are_in_the_snapshot_under_their_names() -
     assert snap["refire"] is True and snap["state"] == "HANDOVER" and snap["restart_reason"] == "LOCK_LEVER_RELEASED"
     # the re-fire does not catch; the engine runs down; the crank fails once
     t = round(t + DT, 10)
-    c.update(inputs(t_s=t, engine_speed_rpm=P.engine.refire_speed_min_rpm - 10.0, lock_lever_engaged=False))
+    out = c.update(inputs(t_s=t, engine_speed_rpm=P.engine.refire_speed_min_rpm - 10.0, lock_lever_engaged=False))
+    assert out.state is EssState.STOPPING and c.snapshot(t)["refire"] is False  # the re-fire is over
     t = round(t + DT, 10)
     assert c.update(inputs(t_s=t, engine_speed_rpm=0.0, lock_lever_engaged=False, start_phase=StartPhase.IDLE)).state is EssState.CRANKING
     t = round(t + DT, 10)
