@@ -37,3 +37,18 @@ def test_the_refire_handover_limit_is_exclusive() -> None:
     assert out.state is EssState.HANDOVER  # exactly at the limit: still re-firing
     out = n.update(inputs(t_s=1000.0 + limit + 0.125, engine_speed_rpm=600.0, start_phase=StartPhase.IDLE))
     assert out.state is EssState.STOPPING and any("re-fire did not catch (600 rpm)" in e for e in out.events)
+
+
+def test_a_low_battery_restarts_exactly_when_its_debounce_time_is_reached() -> None:
+    from ess_support import stopped
+
+    c, t = stopped()
+    low = P.restart.battery_voltage_restart_below_V - 0.2
+    t0 = 100.0  # exact binary times: the debounce compares t - since with the limit itself
+    deb = P.restart.battery_restart_debounce_s
+    out = c.update(inputs(t_s=t0, engine_speed_rpm=0.0, battery_voltage_V=low, start_phase=StartPhase.IDLE))
+    assert out.state is EssState.STOPPED
+    out = c.update(inputs(t_s=t0 + deb - 0.125, engine_speed_rpm=0.0, battery_voltage_V=low, start_phase=StartPhase.IDLE))
+    assert out.state is EssState.STOPPED
+    out = c.update(inputs(t_s=t0 + deb, engine_speed_rpm=0.0, battery_voltage_V=low, start_phase=StartPhase.IDLE))
+    assert out.state is EssState.CRANKING and out.restart_reason is RestartReason.BATTERY_VOLTAGE_LOW
