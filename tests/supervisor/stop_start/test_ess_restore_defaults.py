@@ -52,3 +52,36 @@ def test_a_low_battery_restarts_exactly_when_its_debounce_time_is_reached() -> N
     assert out.state is EssState.STOPPED
     out = c.update(inputs(t_s=t0 + deb, engine_speed_rpm=0.0, battery_voltage_V=low, start_phase=StartPhase.IDLE))
     assert out.state is EssState.CRANKING and out.restart_reason is RestartReason.BATTERY_VOLTAGE_LOW
+
+
+def test_the_countdown_words_give_the_time_left_of_a_quiet_that_began_earlier() -> None:
+    from ess_support import running
+
+    c = running()
+    on = P.stop.engine_on_time_min_s
+    t = 0.0
+    while t < on - 2.0:  # the operator busy until 2 s before the engine-on time is reached
+        t = round(t + 0.125, 10)
+        c.update(inputs(t_s=t, lock_lever_engaged=False, joystick_left_y=0.6))
+    quiet_from = round(t + 0.125, 10)
+    t = quiet_from
+    while True:
+        out = c.update(inputs(t_s=t, lock_lever_engaged=False))
+        if out.state is EssState.IDLE_COUNTDOWN:
+            break
+        t = round(t + 0.125, 10)
+        assert t < on + 1.0
+    left = P.stop.neutral_delay_s - (t - quiet_from)
+    assert any(f"operator quiet, stop in {left:.1f} s" in e for e in out.events), out.events
+
+
+def test_the_lock_lever_makes_the_neutral_band_be_entered_afresh() -> None:
+    from ess_support import running
+
+    band = P.stop.joystick_dead_band_frac
+    between = band + P.hysteresis.dead_band_frac / 2  # inside the hysteresis, outside the entry band
+    c = running()
+    c._quiet(inputs(joystick_left_y=0.0, lock_lever_engaged=False).operator)  # neutral entered
+    assert c._quiet(inputs(joystick_left_y=between, lock_lever_engaged=False).operator)  # stays (hysteresis)
+    assert c._quiet(inputs(joystick_left_y=between, lock_lever_engaged=True).operator)  # locked out: quiet
+    assert not c._quiet(inputs(joystick_left_y=between, lock_lever_engaged=False).operator)  # entered afresh: not neutral
