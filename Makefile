@@ -9,7 +9,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 OUT    ?= out/demo
 
-.PHONY: all venv test test-fast coverage mutation demo bench clean
+.PHONY: all venv test test-fast coverage mutation mutation-resume demo bench clean
 
 all: test
 
@@ -34,17 +34,24 @@ SAFETY_SOURCES := supervisor.stop_start,supervisor.gate,ess.receive,ess.e2e
 SAFETY_TESTS   := tests/ess/test_e2e.py tests/ess/test_receive.py tests/ess/test_receive_edges.py \
                   tests/ess/test_receive_hostile.py tests/supervisor/test_node_hostile.py \
                   tests/supervisor/test_ess_starter.py tests/supervisor/test_ess_limits.py \
-                  tests/supervisor/test_ess_coverage.py tests/supervisor/test_gate.py tests/supervisor/test_persist.py tests/supervisor/test_ess_adopt.py
+                  tests/supervisor/test_ess_coverage.py tests/supervisor/test_gate.py tests/supervisor/test_persist.py tests/supervisor/test_ess_adopt.py \
+                  tests/supervisor/stop_start/ tests/ess/receive_path/
 coverage: $(STAMP)
 	COVERAGE_FILE=out/.coverage $(PY) -m coverage run --branch --source=$(SAFETY_SOURCES) -m pytest -q -p no:cacheprovider $(SAFETY_TESTS)
 	COVERAGE_FILE=out/.coverage $(PY) -m coverage report -m --fail-under=100
 
 # Mutation testing of the same modules with mutmut ([tool.mutmut] in pyproject.toml); not part of
-# `make test` (it takes tens of minutes).  Prints the killed share; `mutmut results` lists survivors.
+# `make test`.  From scratch; docs/MUTATION.md has the measured time, the figures per module and
+# every survivor.  `make mutation MUTATION_CHILDREN=1` on a shared machine; `make mutation-resume`
+# keeps mutants/ and reruns only what changed (mutmut 3 tracks changed functions and tests).
+MUTATION_CHILDREN ?= 2
 mutation: $(STAMP)
 	$(PY) -m pip install --quiet -e '.[test,mutation]'
 	rm -rf mutants
-	PATH=$(CURDIR)/$(VENV)/bin:$$PATH $(VENV)/bin/mutmut run --max-children 2
+	$(MAKE) mutation-resume
+mutation-resume: $(STAMP)
+	$(PY) -m pip install --quiet -e '.[test,mutation]'
+	PATH=$(CURDIR)/$(VENV)/bin:$$PATH $(VENV)/bin/mutmut run --max-children $(MUTATION_CHILDREN)
 	PATH=$(CURDIR)/$(VENV)/bin:$$PATH $(VENV)/bin/mutmut results
 
 demo: $(STAMP)
