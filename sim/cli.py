@@ -176,30 +176,57 @@ def scenario_path(name: str) -> Path:
     return q
 
 
-def run_scenario_pair(name: str, out: Path, *, trace_path: Path | None = None, duration_s: float | None = None) -> dict[str, Any]:
-    """Run a scenario with the ESS and without; write metrics.json, report.md, plots (and a trace)."""
+def run_scenario_pair(
+    name: str,
+    out: Path,
+    *,
+    trace_path: Path | None = None,
+    duration_s: float | None = None,
+    progress: bool | None = None,
+    html: bool = True,
+) -> dict[str, Any]:
+    """Run a scenario with the ESS and without; write metrics.json, report.md, report.html,
+    plots, decisions.log (the supervisor's ESS decisions in words) and a trace.
+
+    ``progress``: None = a bar on a terminal, plain lines on a non-terminal stderr; False = none."""
     import can
 
+    from ess.progress import Progress
     from plant_sim.operator import load_scenario
-    from sim.report import write_report
+    from sim.report import write_decision_log, write_report
     from sim.scenario import run_scenario
 
     path = scenario_path(name)
     sc = load_scenario(path)
     out.mkdir(parents=True, exist_ok=True)
+    total = duration_s if duration_s is not None else sc.duration_s
+
+    def bar(label: str) -> Progress:
+        return Progress(total, f"ess run {sc.name}: {label}", enabled=None if progress is not False else False, lines=progress is not False, unit="s simulated")
+
     writer = None
     if trace_path is not None:
         trace_path.parent.mkdir(parents=True, exist_ok=True)
         writer = can.Logger(str(trace_path))
+    p_on = bar("ESS on ")
     try:
         # A recorded trace must keep every message at its DBC cycle time, so the traced
         # run takes 2 ms steps throughout (no coarse steps in steady stretches).
-        on = run_scenario(sc, ess_enabled=True, trace=writer, duration_s=duration_s, coarse_step_s=0.05 if writer is None else 0.002)
+        on = run_scenario(sc, ess_enabled=True, trace=writer, duration_s=duration_s, coarse_step_s=0.05 if writer is None else 0.002, progress=p_on.update)
     finally:
         if writer is not None:
             writer.stop()
-    off = run_scenario(sc, ess_enabled=False, duration_s=duration_s)
-    metrics = write_report(out, on.series, off.series, sc.name)
+    p_on.close()
+    p_off = bar("ESS off")
+    off = run_scenario(sc, ess_enabled=False, duration_s=duration_s, progress=p_off.update)
+    p_off.close()
+    last = on.supervisor.last
+    ess_counts = {}
+    if last is not None:
+        e = last.ess
+        ess_counts = {"start_attempts": e.start_attempts, "failed_starts": e.failed_starts}
+    metrics = write_report(out, on.series, off.series, sc.name, scenario_def=sc, decisions=on.decisions, ess_counts=ess_counts, html=html)
+    write_decision_log(out / "decisions.log", on.decisions, sc.name)
     metrics["wall_s"] = {"ess_on": on.wall_s, "ess_off": off.wall_s}
     metrics["simulated_s"] = float(on.series["t_s"][-1])
     failure = scenario_failure(on.series, off.series)
@@ -211,11 +238,18 @@ def run_scenario_pair(name: str, out: Path, *, trace_path: Path | None = None, d
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from sim.report import headline_table
+
     out = Path(args.out) if args.out else Path("out/run") / Path(args.scenario).stem
     trace = out / "bus.log" if args.trace else None
-    m = run_scenario_pair(args.scenario, out, trace_path=trace, duration_s=args.duration_s)
-    print(f"{out / 'report.md'}")
-    print(finite_json({k: m[k] for k in m if not isinstance(m[k], (dict, list))}, default=float))
+    m = run_scenario_pair(args.scenario, out, trace_path=trace, duration_s=args.duration_s, progress=False if args.no_progress else None)
+    if args.json:  # for scripts: the scalar figures at full precision (all of them in metrics.json)
+        print(finite_json({k: m[k] for k in m if not isinstance(m[k], (dict, list))}, default=float))
+    else:
+        print(headline_table(m))
+        for f in ("report.md", "report.html", "metrics.json", "decisions.log", *(["bus.log"] if trace else [])):
+            if (out / f).exists():
+                print(out / f)
     if "failure" in m:
         raise CheckFailed(f"{args.scenario}: {m['failure']} (written to {out / 'metrics.json'})")
     return 0
@@ -247,6 +281,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="also write the ESS-on run's bus traffic as a candump -L log (bus.log); that run then takes 2 ms steps throughout",
     )
     r.add_argument("--duration-s", type=float, help="stop after this much simulated time (default: the whole scenario)")
+    r.add_argument("--json", action="store_true", help="print the scalar figures as JSON at full precision instead of the headline table")
+    r.add_argument("--no-progress", action="store_true", help="no progress on stderr (default: a bar on a terminal, a line every 5 s otherwise)")
     r.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("start", help="engine start on the in-process closed loop (plant + supervisor over the DBC)")

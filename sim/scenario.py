@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +43,8 @@ class ScenarioRun:
     coarse_steps: int
     supervisor: SupervisorNode
     plant_node: PlantNode
+    #: the supervisor's ESS decisions in words, with the simulated time of the step (s)
+    decisions: list[tuple[float, str]] = field(default_factory=list)
 
 
 class _Operator:
@@ -92,12 +95,14 @@ def run_scenario(
     plant_config: tuple[str | Path, ...] = (),
     method: str | None = None,
     ess_overrides: dict[str, Any] | None = None,
+    progress: Callable[[float], None] | None = None,
 ) -> ScenarioRun:
     """Run ``scenario`` closed loop; returns the recorded series (every step).
 
     ``coarse_step_s`` is the coarse step of the step policy (one control period: fine steps
     throughout, as a recorded trace needs to keep every message at its DBC cycle time);
-    ``ess_overrides`` are dotted ``config/ess.toml`` keys applied over it (a calibration)."""
+    ``ess_overrides`` are dotted ``config/ess.toml`` keys applied over it (a calibration);
+    ``progress`` is called with the simulated time now (s) every 64 steps (a progress bar)."""
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     ini = sc.initial
     codec = load_codec()
@@ -121,9 +126,17 @@ def run_scenario(
     op.pn = pn
     n_coarse = max(1, int(round(coarse_step_s / sup.dt)))
     work: list[float] = []
+    lever: list[float] = []  # the hydraulic lock lever engaged (1) or released (0): why the ESS may stop or restarts
+    decisions: list[tuple[float, str, object]] = []  # (t, words, the tick record: each tick's events once)
 
-    def record_work(sup: SupervisorNode, pn: PlantNode) -> None:  # noqa: ARG001
+    def record_work(sup: SupervisorNode, pn: PlantNode) -> None:
         work.append(float(op.last.work_requested) if op.last is not None else 0.0)
+        lever.append(float(op.last.controls.lock_lever_engaged) if op.last is not None else 1.0)
+        last = sup.last
+        if last is not None and last.events and (not decisions or decisions[-1][2] is not last):
+            decisions.extend((last.t_s, e, last) for e in last.events)
+        if progress is not None and len(work) % 64 == 0:
+            progress(pn.t_s)
 
     t0 = time.perf_counter()
     res = run_closed_loop(
@@ -139,6 +152,7 @@ def run_scenario(
     series["fuel_used_L"] = series["fuel_used_g"] / (params.combustion.diesel_density_kg_per_L * 1000.0)
     series["soc_frac"] = series["soc"]
     series["operator_input"] = np.asarray(work, dtype=float)
+    series["lock_lever_engaged"] = np.asarray(lever, dtype=float)
     log.info(
         "scenario %s (ESS %s): %.0f s simulated in %.1f s wall (%d fine, %d coarse steps)",
         sc.name,
@@ -148,7 +162,7 @@ def run_scenario(
         res.fine_steps,
         res.coarse_steps,
     )
-    return ScenarioRun(series, wall, res.fine_steps, res.coarse_steps, sup, pn)
+    return ScenarioRun(series, wall, res.fine_steps, res.coarse_steps, sup, pn, [(t, e) for t, e, _ in decisions])
 
 
 def sc_seed(sc: Scenario) -> int:
