@@ -91,9 +91,12 @@ def to_start_series(series: dict[str, np.ndarray]) -> Any:
     """The closed-loop record as :class:`sim.metrics.StartSeries` (request = key to START)."""
     from sim.metrics import StartSeries
 
+    from supervisor.codes import StartPhase
+
     key = series["key"]
     idx = np.flatnonzero(key >= 2)
     t_req = float(series["t_s"][idx[0]]) if idx.size else float(series["t_s"][0])
+    ho = np.flatnonzero(np.asarray(series["start_phase"]) == int(StartPhase.HANDOVER)) if "start_phase" in series else np.array([], dtype=int)
     return StartSeries(
         t_s=series["t_s"],
         engine_speed_rpm=series["engine_speed_rpm"],
@@ -102,6 +105,7 @@ def to_start_series(series: dict[str, np.ndarray]) -> Any:
         battery_voltage_V=series["battery_voltage_V"],
         fuel_mg_per_stroke=series["fuel_cmd_mg"],
         t_request_s=t_req,
+        t_handover_s=float(series["t_s"][ho[0]]) if ho.size else math.nan,
     )
 
 
@@ -113,24 +117,45 @@ def _metrics(series: dict[str, np.ndarray]) -> dict[str, Any]:
     return asdict(compute_metrics(to_start_series(series)))
 
 
+def start_conditions(coolant_C: float, soc: float, duration_s: float, plant_config: tuple[str, ...] = ()) -> str:
+    """The conditions of ``ess start`` in words (figure titles, the table's note)."""
+    extra = f", plant {' + '.join(Path(p).name for p in plant_config)}" if plant_config else ""
+    return f"engine and ambient {coolant_C:g} degC, battery SoC {soc:g}, {duration_s:g} s per start{extra}"
+
+
 def _cmd_start(args: argparse.Namespace) -> int:
+    from ess.progress import Progress
+
     check_range("duration_s", args.duration_s, 0.1, 60.0)
     check_range("coolant_C", args.coolant_C, -30.0, 110.0)
     check_range("soc", args.soc, 0.05, 1.0)
     out = Path(args.out)
     methods = METHODS if args.compare else (args.method,)
+    plant_config = tuple(args.plant_config or ())
+    conditions = start_conditions(args.coolant_C, args.soc, args.duration_s, plant_config)
     runs: dict[str, dict[str, np.ndarray]] = {}
-    for m in methods:
+    label = "ess start --compare" if args.compare else f"ess start --method {args.method}"
+    bar = Progress(args.duration_s * len(methods), label, enabled=False if args.no_progress else None, lines=not args.no_progress, unit="s simulated")
+    for k, m in enumerate(methods):
+        steps = [0]
+
+        def tick(sup: Any, pn: Any, k: int = k) -> None:  # noqa: ARG001
+            steps[0] += 1
+            if steps[0] % 64 == 0:
+                bar.update(k * args.duration_s + pn.t_s)
+
         runs[m] = run_start(
-            m, duration_s=args.duration_s, coolant_C=args.coolant_C, soc=args.soc, seed=args.seed, plant_config=tuple(args.plant_config or ())
+            m, duration_s=args.duration_s, coolant_C=args.coolant_C, soc=args.soc, seed=args.seed, plant_config=plant_config, on_record=tick
         )
+        bar.update((k + 1) * args.duration_s)
         write_series_csv(out / f"start_{m}.csv", runs[m])
+    bar.close()
     from sim import compare as start_compare
 
     if args.compare:
-        start_compare.write_comparison({m: to_start_series(r) for m, r in runs.items()}, out)
+        start_compare.write_comparison({m: to_start_series(r) for m, r in runs.items()}, out, conditions=conditions, html=True)
         print((out / "start_compare.md").read_text())
-        for ext in ("md", "json", "png"):
+        for ext in ("md", "json", "png", "html"):
             print(out / f"start_compare.{ext}")
         # a comparison's job is the table: a method that does not start is a result in it (its
         # time_to_band_s is null in the JSON), said on stderr, not a failed command
@@ -143,7 +168,7 @@ def _cmd_start(args: argparse.Namespace) -> int:
         doc = {**met, "started": failure is None, "failure": failure}
         text = finite_json(doc, default=float)
         (out / f"start_{args.method}.json").write_text(text + "\n")
-        start_compare.plot_comparison({args.method: to_start_series(runs[args.method])}, out / f"start_{args.method}.png")
+        start_compare.plot_comparison({args.method: to_start_series(runs[args.method])}, out / f"start_{args.method}.png", conditions=conditions)
         print(text)
         if failure is not None:
             raise CheckFailed(f"{args.method}: {failure} (written to {out / f'start_{args.method}.json'})")
@@ -295,6 +320,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     p.add_argument("--plant-config", nargs="*", help="plant TOML files merged over config/plant.toml (e.g. a true-machine file)")
     p.add_argument("--out", default="out/start", help="output directory (default out/start)")
+    p.add_argument("--no-progress", action="store_true", help="no progress on stderr (default: a bar on a terminal, a line every 5 s otherwise)")
     p.set_defaults(func=_cmd_start)
 
 

@@ -267,7 +267,9 @@ def fuel_injected_mg(
 class StartSeries:
     """One start's time series (what :mod:`sim.compare` tabulates and plots).
 
-    ``fuel_mg_per_stroke`` is the commanded fuel, 0 while injection is off.
+    ``fuel_mg_per_stroke`` is the commanded fuel, 0 while injection is off.  ``t_handover_s``
+    (optional, NaN when unknown): when the start manager handed over to combustion (marked in
+    the comparison figure; no metric reads it).
     """
 
     t_s: np.ndarray
@@ -277,6 +279,7 @@ class StartSeries:
     battery_voltage_V: np.ndarray
     fuel_mg_per_stroke: np.ndarray
     t_request_s: float
+    t_handover_s: float = math.nan
 
 
 @dataclass(frozen=True)
