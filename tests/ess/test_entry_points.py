@@ -14,7 +14,7 @@ def test_commands_listed_in_entry_name_order() -> None:
     parser = ess.cli.build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
     assert list(sub.choices) == [
-        "config", "plant", "run", "start", "supervisor", "trace", "experiment", "identify", "soak", "bench", "demo", "fleet",
+        "config", "plant", "run", "start", "supervisor", "trace", "monitor", "experiment", "identify", "soak", "bench", "demo", "fleet",
     ]
 
 
