@@ -65,6 +65,7 @@ class Progress:
         self._last_draw = 0.0
         self._last_line = self._t0
         self.done = 0.0
+        self._lined: float | None = None  # the amount of the last plain line
         self._closed = False
 
     def update(self, done: float, frames: int | None = None) -> None:
@@ -108,6 +109,7 @@ class Progress:
         self.stream.flush()
 
     def _line(self, frames: int | None) -> None:
+        self._lined = self.done
         frac = self._fraction()
         pct = f" {100 * frac:.0f}%" if frac is not None else ""
         self.stream.write(f"{self.label}:{pct} {self._tail(frames)}\n")
@@ -125,7 +127,8 @@ class Progress:
             self.stream.flush()
         elif self.lines:
             self.done = self.total or self.done
-            self._line(frames)
+            if self._lined != self.done:  # not the line just written again
+                self._line(frames)
 
     def __enter__(self) -> Progress:
         return self

@@ -113,8 +113,8 @@ def scenario_html(metrics: Mapping[str, Any], on: Mapping[str, np.ndarray], off:
     heat = go.Figure(go.Heatmap(x=t_on, y=[b.name for b in bits], z=z, colorscale=[[0, "black"], [1, "black"]], showscale=False, hovertemplate="%{y} set at %{x} s<extra></extra>"))
     for a, b, c in __import__("sim.report", fromlist=["_spans"])._spans(np.asarray(on["t_s"], dtype=float), state):
         if c not in (int(EssState.RUNNING), int(EssState.IDLE_COUNTDOWN)):
-            heat.add_vrect(x0=a, x1=b, fillcolor=STATE_COLOURS.get(c, "white"), opacity=0.45, line_width=0, layer="below", annotation_text="", )
-    heat.update_layout(height=520, title_text="stop inhibit reasons (black = set; shaded = engine not running, not evaluated)", xaxis_title="time [s]", plot_bgcolor="white")
+            heat.add_vrect(x0=a, x1=b, fillcolor=STATE_COLOURS.get(c, "white"), opacity=0.45, line_width=0, layer="below")
+    heat.update_layout(height=520, title_text="stop inhibit reasons (black = set; shaded = the ESS state while the engine is not running)", xaxis_title="time [s]", plot_bgcolor="white")
 
     head = _table(headline_rows(metrics), ("", "ESS on", "ESS off"))
     dec = "\n".join(f"{t:9.3f} s  {e}" for t, e in decisions) or "(no decision)"

@@ -330,7 +330,7 @@ def _p(v: Any, unit: str = "", digits: int = 3) -> str:
         return "n/a"
     v = people(v, digits)
     if isinstance(v, float) and v.is_integer() and abs(v) < 1e15:
-        text = f"{v:.1f}" if abs(v) < 1e3 else f"{v:,.0f}"
+        text = f"{v:,.0f}"
     else:
         text = f"{v:,}" if isinstance(v, (int, float)) else str(v)
     return f"{text}{unit}"
@@ -418,7 +418,7 @@ def _accounting(on: Series, accounts: list[dict[str, Any]], ess_counts: Mapping[
     lines.append(f"The ESS stopped the engine **{n}** time(s): {summary}.")
     if ess_counts:
         lines.append(
-            f"The supervisor counted {ess_counts.get('start_attempts', 0)} start attempt(s) (the key start included) "
+            f"The supervisor counted {ess_counts.get('start_attempts', 0)} start attempt(s) (a key start counts as one) "
             f"and {ess_counts.get('failed_starts', 0)} failed start(s)."
         )
     if n:
@@ -434,8 +434,8 @@ def _accounting(on: Series, accounts: list[dict[str, Any]], ess_counts: Mapping[
                 f"**Rock-back.** After {len(rb)} of the {n} stop(s) the engine speed goes negative (down to {_p(min(rb), ' rpm')}) "
                 "for a moment: with the fuel cut the crank slows until the cylinder on its compression stroke can no longer be "
                 "pushed over top dead centre; the gas it compressed then acts as a spring and turns the crank backwards "
-                "before friction brings it to rest. This is the crank-angle model's run-down (docs/MODEL.md), not a fault "
-                "and not a restart.",
+                "before friction brings it to rest. The crank-angle-resolved plant model (plant_sim/core) gives this run-down; it is "
+                "neither a fault nor a restart.",
             ]
     lines.append("")
     return lines
@@ -608,9 +608,8 @@ def _plots(out_dir: Path, on: Series, off: Series, title: str, accounts: list[di
     axs.legend_.remove()
     from matplotlib.patches import Patch
 
-    # inhibit reasons are evaluated while the engine runs; where it is off (stopped by the ESS,
-    # cranking, key off) the rows are shaded in the state's colour, so "not evaluated" never
-    # reads as "nothing inhibited"
+    # where the engine is not running (stopping, stopped by the ESS, cranking, key off) the rows
+    # are shaded in the state's colour, so a stopped engine never reads as "nothing inhibited"
     for a, b, c in _spans(t_on, state):
         if c not in _RUNNING:
             ax.axvspan(a, b, color=STATE_COLOURS.get(c, "white"), alpha=0.45, lw=0, zorder=0)
@@ -622,8 +621,8 @@ def _plots(out_dir: Path, on: Series, off: Series, title: str, accounts: list[di
         ax.axhline(k + 0.5, color="0.85", lw=0.4, zorder=0.5)
     ax.set_xlabel("time [s]")
     seen = sorted({c for _, _, c in _spans(t_on, state)})
-    handles = [Patch(color="black", label="inhibit reason set (engine may not stop)"), Patch(color="white", ec="0.7", label="clear (engine running)")]
-    handles += [Patch(color=STATE_COLOURS.get(c, "white"), alpha=0.45, label=f"engine {EssState(c).name}: not evaluated") for c in seen if c not in _RUNNING]
+    handles = [Patch(color="black", label="inhibit reason set (engine may not stop)"), Patch(color="white", ec="0.7", label="clear while running (the ESS may stop it)")]
+    handles += [Patch(color=STATE_COLOURS.get(c, "white"), alpha=0.45, label=f"ESS {EssState(c).name} (engine not running)") for c in seen if c not in _RUNNING]
     ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, fontsize=8, frameon=False)
     axs.set_title(f"{title}: why the ESS may not stop the engine, over time (ESS on)")
     fig.tight_layout()

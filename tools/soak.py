@@ -19,18 +19,60 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import tempfile
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from ess.errors import UserError
+from ess.progress import Progress
 from tools.process_pair import UDP_ARGS, NetNamespace, NetNamespaceError, netns_unavailable_reason, run_pair
 
 
-def in_process_reference(operator: str, duration_s: float, *, seed: int = 0, record_every: int = 1) -> dict[str, Any]:
-    """The same operator, seed and initial conditions on the in-process closed loop."""
+_PLANT_TIME = re.compile(rb"t=(\d+(?:\.\d+)?) s step")
+
+
+class _PlantLogProgress:
+    """Progress of the process pair from the plant's log (its ``t=... s step ...`` lines, the
+    simulated time of each operator event), read by a thread once a second."""
+
+    def __init__(self, log_path: Path, bar: Progress) -> None:
+        self.path, self.bar = log_path, bar
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> _PlantLogProgress:
+        self._t.start()
+        return self
+
+    def _run(self) -> None:
+        pos, latest = 0, 0.0
+        while not self._stop.wait(1.0):
+            try:
+                with open(self.path, "rb") as fh:
+                    fh.seek(pos)
+                    chunk = fh.read()
+                    pos += len(chunk)
+            except OSError:
+                continue
+            for m in _PLANT_TIME.finditer(chunk):
+                latest = max(latest, float(m.group(1)))
+            self.bar.update(latest)
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._t.join(timeout=5)
+        self.bar.close()
+
+
+def in_process_reference(
+    operator: str, duration_s: float, *, seed: int = 0, record_every: int = 1, progress: Progress | None = None
+) -> dict[str, Any]:
+    """The same operator, seed and initial conditions on the in-process closed loop
+    (``progress`` is updated with the simulated time at every recorded row)."""
     from plant_sim.process import build_plant_node
     from supervisor.codes import EssState
     from supervisor.node import SupervisorNode
@@ -39,7 +81,9 @@ def in_process_reference(operator: str, duration_s: float, *, seed: int = 0, rec
     sup = SupervisorNode.from_config()
     pn = build_plant_node(operator, seed=seed, lockstep=True, control_period_s=sup.dt)
     t0 = time.perf_counter()
-    res = run_closed_loop(pn, sup, duration_s, record_every=record_every)
+    res = run_closed_loop(pn, sup, duration_s, record_every=record_every, on_record=(lambda _s, p: progress.update(p.t_s)) if progress else None)
+    if progress is not None:
+        progress.close()
     wall = time.perf_counter() - t0
     s = res.series
     states = [int(x) for x in s["ess_state"]]
@@ -94,10 +138,10 @@ def soak(
     rss_every_s: float = 60.0,
     warmup_frac: float = 0.1,
     reference: bool = True,
+    progress: bool = True,
 ) -> dict[str, Any]:
-    """Run the duty-cycle soak; see the module docstring."""
-    from supervisor.codes import EssState
-
+    """Run the duty-cycle soak; see the module docstring.  ``progress``: a bar on a terminal's
+    stderr, a plain line every 10 s otherwise (the simulated time reached)."""
     duration_s = hours * 3600.0
     record_every = 500  # 1 s of simulated time at 2 ms
     wd = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="ess-soak-"))
@@ -107,16 +151,33 @@ def soak(
     ]  # fmt: skip
     sup_args = ["--mode", "lockstep"]
     timeout = max(600.0, duration_s * 2.0)  # the lockstep run is faster than real time
+
+    def bar(label: str) -> Progress:
+        return Progress(duration_s, f"ess soak: {label}", enabled=None if progress else False, lines=progress, every_s=10.0, unit="s simulated")
+
+    wd.mkdir(parents=True, exist_ok=True)
+    with _PlantLogProgress(wd / "plant.log", bar("processes")):
+        res = _run_processes(plant_args, sup_args, bus_args, wd, timeout, rss_every_s)
+    out = _report(res, wd, hours, warmup_frac)
+    if reference:
+        ref = in_process_reference("duty-cycle", duration_s, seed=seed, record_every=record_every, progress=bar("in-process reference"))
+        _compare(out, res.plant, ref)
+    return out
+
+
+def _run_processes(plant_args: list[str], sup_args: list[str], bus_args: Sequence[str] | None, wd: Path, timeout: float, rss_every_s: float) -> Any:
     if bus_args:
-        res = run_pair([*plant_args, *bus_args], [*sup_args, *bus_args], workdir=wd, timeout_s=timeout, rss_every_s=rss_every_s / 5)
-    else:
-        reason = netns_unavailable_reason()
-        if reason:
-            raise NetNamespaceError(f"ess soak on udp_multicast needs a private network namespace: {reason}")
-        with NetNamespace() as ns:
-            res = run_pair(
-                [*plant_args, *UDP_ARGS], [*sup_args, *UDP_ARGS], ns=ns, workdir=wd, timeout_s=timeout, rss_every_s=rss_every_s / 5
-            )
+        return run_pair([*plant_args, *bus_args], [*sup_args, *bus_args], workdir=wd, timeout_s=timeout, rss_every_s=rss_every_s / 5)
+    reason = netns_unavailable_reason()
+    if reason:
+        raise NetNamespaceError(f"ess soak on udp_multicast needs a private network namespace: {reason}")
+    with NetNamespace() as ns:
+        return run_pair([*plant_args, *UDP_ARGS], [*sup_args, *UDP_ARGS], ns=ns, workdir=wd, timeout_s=timeout, rss_every_s=rss_every_s / 5)
+
+
+def _report(res: Any, wd: Path, hours: float, warmup_frac: float) -> dict[str, Any]:
+    from supervisor.codes import EssState
+
     p, s = res.plant, res.supervisor
     if res.plant_rc != 0 or not p:
         raise UserError(f"plant process failed (exit {res.plant_rc}); log in {wd / 'plant.log'}")
@@ -143,24 +204,27 @@ def soak(
             "supervisor_rss_kB": res.supervisor_rss_kB,
         },
     }
-    if reference:
-        ref = in_process_reference("duty-cycle", duration_s, seed=seed, record_every=record_every)
-        import numpy as np
-
-        a = np.asarray(p["series"]["engine_speed_rpm"])
-        b = np.asarray(ref["engine_speed_rpm"])
-        n = min(a.size, b.size)
-        out["in_process"] = {
-            "wall_s": ref["wall_s"],
-            "stops": ref["stops"],
-            "restarts": ref["restarts"],
-            "deadline_misses": ref["deadline_misses"],
-            "supervisor_rejected": ref["supervisor_rejected"],
-            "plant_rejected": ref["plant_rejected"],
-        }
-        out["engine_speed_max_abs_diff_rpm"] = float(np.max(np.abs(a[:n] - b[:n]))) if n else None
-        out["engine_speed_identical"] = bool(n == a.size == b.size and np.array_equal(a, b))
     return out
+
+
+def _compare(out: dict[str, Any], p: dict[str, Any], ref: dict[str, Any]) -> None:
+    """The in-process reference's figures and the engine-speed difference, into ``out``."""
+    import numpy as np
+
+    a = np.asarray(p["series"]["engine_speed_rpm"])
+    b = np.asarray(ref["engine_speed_rpm"])
+    n = min(a.size, b.size)
+    out["in_process"] = {
+        "wall_s": ref["wall_s"],
+        "stops": ref["stops"],
+        "restarts": ref["restarts"],
+        "deadline_misses": ref["deadline_misses"],
+        "supervisor_rejected": ref["supervisor_rejected"],
+        "plant_rejected": ref["plant_rejected"],
+    }
+    out["engine_speed_max_abs_diff_rpm"] = float(np.max(np.abs(a[:n] - b[:n]))) if n else None
+    out["engine_speed_identical"] = bool(n == a.size == b.size and np.array_equal(a, b))
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--hours", type=float, required=True, help="simulated hours to run")
@@ -172,6 +236,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", help="also write the report as JSON to this file")
     parser.add_argument("-i", "--interface", help="run on this python-can interface instead of udp_multicast in a namespace")
     parser.add_argument("-c", "--channel", help="channel for --interface")
+    parser.add_argument("--no-progress", action="store_true", help="no progress on stderr (default: a bar on a terminal, a line every 10 s otherwise)")
 
 def _main(args: argparse.Namespace) -> int:
     if args.hours <= 0:
@@ -187,6 +252,7 @@ def _main(args: argparse.Namespace) -> int:
         rss_every_s=args.rss_every_s,
         warmup_frac=args.warmup_frac,
         reference=not args.no_reference,
+        progress=not args.no_progress,
     )
     text = json.dumps(rep, indent=2)
     if args.out:

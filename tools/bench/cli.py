@@ -51,18 +51,29 @@ def _emit(out: dict[str, Any]) -> None:
 
 
 def _run_one(args: argparse.Namespace) -> int:
+    import time
+
+    t0 = time.monotonic()
+    print(f"ess bench {args.bench_name}: running (JSON on stdout at the end)", file=sys.stderr, flush=True)
     res = _module(args.bench_name).run(args)
+    print(f"ess bench {args.bench_name}: done in {time.monotonic() - t0:.1f} s", file=sys.stderr, flush=True)
     _emit({"benchmark": args.bench_name, **res})
     return 0
 
 
 def _run_all(args: argparse.Namespace) -> int:
+    from ess.progress import Progress
+
     results: dict[str, Any] = {}
-    for name in _available():
+    names = _available()
+    bar = Progress(len(names), "ess bench all", lines=True, every_s=0.0, unit="benchmarks")
+    for k, name in enumerate(names):
         mod = _module(name)
         sub = argparse.ArgumentParser()
         mod.add_arguments(sub)
         results[name] = mod.run(sub.parse_args([]))  # each with its defaults
+        bar.update(k + 1)
+    bar.close()
     _emit({"benchmark": "all", "results": results})
     return 0
 

@@ -16,7 +16,6 @@ reads only those traces (:func:`tools.identify.pipeline.identify`) and writes
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from ess.errors import UserError
@@ -46,11 +45,16 @@ def _traces_from(args: argparse.Namespace) -> dict[str, Path]:
 def _cmd_experiment(args: argparse.Namespace) -> int:
     from tools.identify.experiment import CASES, run_experiment
 
+    from ess.progress import Progress
+
     machine = tuple(args.machine) if args.machine else None
     cases = ("1", "2", "3") if args.case == "all" else (args.case,)
-    for c in cases:
-        for run in CASES[c]:
-            print(run_experiment(run, args.out, machine=machine))
+    runs = [run for c in cases for run in CASES[c]]
+    bar = Progress(len(runs), "ess experiment", lines=True, every_s=0.0, unit="runs")  # a line per run off a terminal
+    for k, run in enumerate(runs):
+        print(run_experiment(run, args.out, machine=machine), flush=True)
+        bar.update(k + 1)
+    bar.close()
     return 0
 
 
@@ -65,7 +69,7 @@ def _cmd_identify(args: argparse.Namespace) -> int:
         controllers=tuple(args.controllers or ()),
         workers=args.workers,
         plots=not args.no_plots,
-        progress=sys.stderr.isatty(),
+        progress=True,  # a bar per stage on a terminal (tools.progress)
     )
     for st in res.stages:
         for e in st.estimates:
