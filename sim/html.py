@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from sim.words import STATE_COLOURS, spans
 from supervisor.codes import EssState, InhibitReason
 
 __all__ = ["scenario_html", "compare_html", "page"]
@@ -58,21 +59,19 @@ def page(title: str, parts: Sequence[str], figures: Sequence[Any]) -> str:
     )
 
 
-def _state_shapes(t: np.ndarray, state: np.ndarray, colours: Mapping[int, str]) -> list[dict[str, Any]]:
-    from sim.report import _spans
-
-    return [
-        {"type": "rect", "xref": "x", "yref": "y2 domain", "x0": a, "x1": b, "y0": 0, "y1": 1, "fillcolor": colours.get(c, "white"), "line": {"width": 0}, "layer": "below"}
-        for a, b, c in _spans(t, state)
-    ]
-
-
-def scenario_html(metrics: Mapping[str, Any], on: Mapping[str, np.ndarray], off: Mapping[str, np.ndarray], title: str, md: str, decisions: Sequence[tuple[float, str]]) -> str:
-    """``report.html`` of a scenario run (ESS on vs off)."""
+def scenario_html(
+    metrics: Mapping[str, Any],
+    on: Mapping[str, np.ndarray],
+    off: Mapping[str, np.ndarray],
+    title: str,
+    md: str,
+    decisions: Sequence[tuple[float, str]],
+    headline: Sequence[tuple[str, str, str]],
+) -> str:
+    """``report.html`` of a scenario run (ESS on vs off): the headline rows, the report text, the
+    decisions, the time series and the inhibit reasons."""
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
-
-    from sim.report import STATE_COLOURS, headline_rows
 
     io, jf = _idx(len(on["t_s"])), _idx(len(off["t_s"]))
     t_on, t_off = _col(on, "t_s", io), _col(off, "t_s", jf)
@@ -88,7 +87,7 @@ def scenario_html(metrics: Mapping[str, Any], on: Mapping[str, np.ndarray], off:
     for c in sorted(set(state.tolist())):  # legend entries of the state colours
         label = EssState(c).name if c in EssState._value2member_map_ else str(c)
         fig.add_trace(go.Scatter(x=[None], y=[None], mode="markers", marker={"size": 10, "color": STATE_COLOURS.get(c, "white"), "symbol": "square"}, name=f"state {label}"), 2, 1)
-    for a, b, c in __import__("sim.report", fromlist=["_spans"])._spans(np.asarray(on["t_s"], dtype=float), state):
+    for a, b, c in spans(np.asarray(on["t_s"], dtype=float), state):
         fig.add_vrect(x0=a, x1=b, fillcolor=STATE_COLOURS.get(c, "white"), line_width=0, layer="below", row=2, col=1)
     if "lock_lever_engaged" in on:
         fig.add_trace(go.Scatter(x=t_on, y=_col(on, "lock_lever_engaged", io), name="lock lever engaged", line={"shape": "hv", "color": "purple"}, fill="tozeroy", opacity=0.4), 3, 1)
@@ -111,12 +110,12 @@ def scenario_html(metrics: Mapping[str, Any], on: Mapping[str, np.ndarray], off:
     inh = np.asarray(on["inhibit"]).astype(np.int64)[io]
     z = [[1 if v & int(b) else None for v in inh] for b in bits]
     heat = go.Figure(go.Heatmap(x=t_on, y=[b.name for b in bits], z=z, colorscale=[[0, "black"], [1, "black"]], showscale=False, hovertemplate="%{y} set at %{x} s<extra></extra>"))
-    for a, b, c in __import__("sim.report", fromlist=["_spans"])._spans(np.asarray(on["t_s"], dtype=float), state):
+    for a, b, c in spans(np.asarray(on["t_s"], dtype=float), state):
         if c not in (int(EssState.RUNNING), int(EssState.IDLE_COUNTDOWN)):
             heat.add_vrect(x0=a, x1=b, fillcolor=STATE_COLOURS.get(c, "white"), opacity=0.45, line_width=0, layer="below")
     heat.update_layout(height=520, title_text="stop inhibit reasons (black = set; shaded = the ESS state while the engine is not running)", xaxis_title="time [s]", plot_bgcolor="white")
 
-    head = _table(headline_rows(metrics), ("", "ESS on", "ESS off"))
+    head = _table(headline, ("", "ESS on", "ESS off"))
     dec = "\n".join(f"{t:9.3f} s  {e}" for t, e in decisions) or "(no decision)"
     parts = [
         "<h2>Headline</h2>", head,

@@ -37,6 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from sim.words import STATE_COLOURS
+from sim.words import spans as _spans
 from supervisor.codes import EssState, InhibitReason, RestartReason
 
 log = logging.getLogger(__name__)
@@ -499,31 +501,6 @@ def _decimate(n: int, max_points: int = 20000) -> slice:
     return slice(None, None, max(1, n // max_points))
 
 
-#: colours of the ESS states in the figures (engine off states cool, running warm)
-STATE_COLOURS: dict[int, str] = {
-    int(EssState.KEY_OFF): "#bdbdbd",
-    int(EssState.RUNNING): "#a1d99b",
-    int(EssState.IDLE_COUNTDOWN): "#fdd0a2",
-    int(EssState.STOPPING): "#9ecae1",
-    int(EssState.STOPPED): "#3182bd",
-    int(EssState.CRANKING): "#fb6a4a",
-    int(EssState.HANDOVER): "#fcbba1",
-    int(EssState.START_FAILED): "#000000",
-    int(EssState.LOCKOUT): "#756bb1",
-    int(EssState.FAULT): "#e31a1c",
-}
-
-
-def _spans(t: np.ndarray, code: np.ndarray) -> list[tuple[float, float, int]]:
-    """Runs of equal ``code``: (t_from, t_to, code)."""
-    if len(t) == 0:
-        return []
-    change = np.flatnonzero(np.diff(code) != 0) + 1
-    starts = np.concatenate(([0], change))
-    ends = np.concatenate((change, [len(t) - 1]))
-    return [(float(t[a]), float(t[b]), int(code[a])) for a, b in zip(starts, ends)]
-
-
 def _state_band(ax: Any, t: np.ndarray, state: np.ndarray) -> None:
     """The ESS state as a coloured band with readable labels and a legend of the states that occur."""
     from matplotlib.patches import Patch
@@ -671,6 +648,6 @@ def write_report(
     if html:
         from sim.html import scenario_html
 
-        (out / "report.html").write_text(scenario_html(metrics, on, off, scenario or "scenario", md, decisions or []))
+        (out / "report.html").write_text(scenario_html(metrics, on, off, scenario or "scenario", md, decisions or [], headline_rows(metrics)))
     log.info("scenario %s: report written to %s", scenario, out)
     return metrics

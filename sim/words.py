@@ -6,9 +6,11 @@ One place for the wording the reports (:mod:`sim.report`) and the live monitor
 
 from __future__ import annotations
 
+import numpy as np
+
 from supervisor.codes import EssState, InhibitReason, RestartReason, StartPhase
 
-__all__ = ["STATE_WORDS", "INHIBIT_WORDS", "RESTART_WORDS", "PHASE_WORDS", "state_words", "inhibit_words", "restart_words"]
+__all__ = ["STATE_COLOURS", "spans", "STATE_WORDS", "INHIBIT_WORDS", "RESTART_WORDS", "PHASE_WORDS", "state_words", "inhibit_words", "restart_words"]
 
 STATE_WORDS: dict[EssState, str] = {
     EssState.KEY_OFF: "key off",
@@ -85,3 +87,28 @@ def inhibit_words(bits: int) -> list[str]:
 def restart_words(code: int) -> str:
     r = _code(RestartReason, code)
     return f"{r.name} ({RESTART_WORDS[r]})" if r is not None else f"unknown reason {int(code)}"
+
+
+#: colours of the ESS states in the figures (engine off states cool, running warm)
+STATE_COLOURS: dict[int, str] = {
+    int(EssState.KEY_OFF): "#bdbdbd",
+    int(EssState.RUNNING): "#a1d99b",
+    int(EssState.IDLE_COUNTDOWN): "#fdd0a2",
+    int(EssState.STOPPING): "#9ecae1",
+    int(EssState.STOPPED): "#3182bd",
+    int(EssState.CRANKING): "#fb6a4a",
+    int(EssState.HANDOVER): "#fcbba1",
+    int(EssState.START_FAILED): "#000000",
+    int(EssState.LOCKOUT): "#756bb1",
+    int(EssState.FAULT): "#e31a1c",
+}
+
+
+def spans(t: np.ndarray, code: np.ndarray) -> list[tuple[float, float, int]]:
+    """Runs of equal ``code``: (t_from, t_to, code)."""
+    if len(t) == 0:
+        return []
+    change = np.flatnonzero(np.diff(code) != 0) + 1
+    starts = np.concatenate(([0], change))
+    ends = np.concatenate((change, [len(t) - 1]))
+    return [(float(t[a]), float(t[b]), int(code[a])) for a, b in zip(starts, ends)]
