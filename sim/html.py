@@ -47,6 +47,15 @@ def _table(rows: Sequence[Sequence[Any]], head: Sequence[str]) -> str:
     return f"<table><thead><tr>{h}</tr></thead><tbody>{body}</tbody></table>"
 
 
+def md_table_html(md: str) -> str:
+    """A Markdown pipe table (the ``start_compare.md`` table) as an HTML table."""
+    rows = [[c.strip() for c in line.strip().strip("|").split("|")] for line in md.splitlines() if line.strip().startswith("|")]
+    rows = [r for r in rows if not all(set(c) <= set("-:") for c in r)]
+    if not rows:
+        return f"<pre>{html.escape(md)}</pre>"
+    return _table(rows[1:], rows[0])
+
+
 def page(title: str, parts: Sequence[str], figures: Sequence[Any]) -> str:
     """A whole HTML document: ``parts`` (HTML), then the figures; plotly.js inlined once."""
     divs = []
@@ -153,4 +162,4 @@ def compare_html(series: Mapping[str, Any], table_md: str, title: str, band: tup
     fig.add_hrect(y0=band[0], y1=band[1], fillcolor="lightgrey", opacity=0.5, line_width=0, layer="below", row=1, col=1)
     fig.update_xaxes(title_text="time from start request [s]", row=len(panels), col=1)
     fig.update_layout(height=1300, title_text=title, hovermode="x unified")
-    return page(title, ["<h2>Figures</h2>", f"<pre>{html.escape(table_md)}</pre>"], [fig])
+    return page(title, ["<h2>Figures</h2>", md_table_html(table_md)], [fig])
