@@ -145,3 +145,18 @@ def test_monitor_on_the_bus_of_a_running_plant_and_supervisor(tmp_path: Path) ->
             if plant is not None:
                 plant.finish(signal.SIGKILL)
             sup.finish()
+
+
+def test_monitor_off_a_terminal_prints_the_snapshot_as_text(trace: Path) -> None:
+    r = subprocess.run([*ESS, "monitor", "--trace", str(trace), "--speed", "0"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
+    assert "ESS state: STOPPED - stopped by the ESS" in out and "stop inhibited by: none" in out and "active faults: none" in out
+    assert re.search(r"^\s+PLANT_CRANK\s+2 ms\s+500\.0 Hz", out, re.M), out
+
+
+def test_monitor_bad_input_is_one_clear_line(tmp_path: Path) -> None:
+    r = subprocess.run([*ESS, "monitor", "--trace", str(tmp_path / "none.log")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "none.log: trace file not found" in r.stderr, r.stderr
+    r = subprocess.run([*ESS, "monitor", "--trace", str(tmp_path / "none.log"), "--speed", "-1"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--speed = -1.0: must be >= 0" in r.stderr, r.stderr

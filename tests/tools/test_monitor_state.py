@@ -55,7 +55,7 @@ def test_rate_age_staleness_and_battery() -> None:
     row = next(r for r in s.messages if r.name == "PLANT_ELEC")
     assert row.stale and row.age_s == pytest.approx(0.5)
     rates = [next(r for r in m.snapshot(t).messages if r.name == "PLANT_ELEC").rate_hz for t in (6.5, 7.5, 8.1)]
-    assert rates == [pytest.approx(100.0), pytest.approx(25.5), 0.0]  # heard 1.5 s: its rate; then the last 2 s window's count
+    assert rates == [pytest.approx(100.0), pytest.approx(25.0), 0.0]  # heard 1.5 s: its rate; then the frames of (now - 2 s, now] / 2 s
     assert any(f.startswith("PLANT_ELEC stale: last accepted 0.50 s ago") for f in s.faults)
     never = next(r for r in s.messages if r.name == "SUP_ESS_STATUS")
     assert never.age_s is None and never.stale and "SUP_ESS_STATUS stale: never received" in s.faults

@@ -110,7 +110,7 @@ class MonitorState:
             q = self._times[d.name]
             self._first.setdefault(d.name, d.timestamp)
             q.append(d.timestamp)
-            while q and q[0] < d.timestamp - RATE_WINDOW_S:
+            while q and q[0] <= d.timestamp - RATE_WINDOW_S + 1e-6:  # the window (t - W, t]
                 q.popleft()
             if d.name == "SUP_ESS_STATUS":
                 st = int(d.signals["EssState"])
@@ -210,7 +210,7 @@ class MonitorState:
         rows = []
         for n in self.names:
             q = self._times[n]
-            while q and q[0] < now - RATE_WINDOW_S:
+            while q and q[0] <= now - RATE_WINDOW_S + 1e-6:
                 q.popleft()
             first = self._first.get(n)
             rate = None
