@@ -1,6 +1,6 @@
 """``ess experiment`` and ``ess identify``: the paper's parameterisation procedure (section 3.2, Table 3).
 
-``ess experiment --case 1|2|3 --out DIR`` records the test cases on the true
+``ess experiment --case 1|2|3|4 --out DIR`` records the test cases on the true
 machine (:mod:`tools.identify.experiment`).  ``ess identify --dir DIR --out OUT``
 reads only those traces (:func:`tools.identify.pipeline.identify`) and writes
 
@@ -32,7 +32,7 @@ def _traces_from(args: argparse.Namespace) -> dict[str, Path]:
         d = Path(args.dir)
         for r, spec in RUNS.items():
             out[r] = d / spec.file_name
-    for r, opt in (("1", args.case1), ("2", args.case2)):
+    for r, opt in (("1", args.case1), ("2", args.case2), ("4", args.case4)):
         if opt:
             out[r] = Path(opt)
     if args.case3:
@@ -47,7 +47,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     from tools.identify.experiment import CASES, run_experiment
 
     machine = tuple(args.machine) if args.machine else None
-    cases = ("1", "2", "3") if args.case == "all" else (args.case,)
+    cases = tuple(CASES) if args.case == "all" else (args.case,)
     for c in cases:
         for run in CASES[c]:
             print(run_experiment(run, args.out, machine=machine))
@@ -70,6 +70,8 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     for st in res.stages:
         for e in st.estimates:
             lumped = "" if e.identifiable else " - effective value, lumped with " + ", ".join(f"{k} ({100 * v:+.1f} %)" for k, v in e.lumped_with.items())
+            if e.local:
+                lumped += " - local to this stage (absorbs its share of the runs), not carried on"
             print(f"stage {st.stage.name}: {e.key} = {e.value:.6g} (default {e.default:.6g}, SE {e.se:.2g}){lumped}")
         for k, why in st.fixed.items():
             print(f"stage {st.stage.name}: {k} fixed at its default - {why}")
@@ -83,16 +85,17 @@ def _cmd_identify(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("experiment", help="record the Table 3 identification tests on the true machine (candump traces)")
-    p.add_argument("--case", choices=("1", "2", "3", "all"), default="all", help="test case (3 = runs 3-1, 3-2, 3-3)")
+    p.add_argument("--case", choices=("1", "2", "3", "4", "all"), default="all", help="test case (3 = runs 3-1, 3-2, 3-3; 4 = crank inertia, ESS motor torque steps)")
     p.add_argument("--out", default="out/experiments", help="output directory (default out/experiments)")
     p.add_argument("--machine", nargs="*", help="true-machine plant overlays (default config/true_machine.toml)")
     p.set_defaults(func=_cmd_experiment)
 
     q = sub.add_parser("identify", help="identify plant and ECU parameters from the Table 3 traces (nonlinear least squares)")
-    q.add_argument("--dir", help="directory with case1.log, case2.log, case3-1.log, case3-2.log, case3-3.log")
+    q.add_argument("--dir", help="directory with case1.log, case2.log, case3-1.log, case3-2.log, case3-3.log, case4.log")
     q.add_argument("--case1", help="trace of test case 1")
     q.add_argument("--case2", help="trace of test case 2")
     q.add_argument("--case3", nargs="*", help="traces of runs 3-1 3-2 3-3")
+    q.add_argument("--case4", help="trace of test case 4 (crank inertia)")
     q.add_argument("--plant-config", nargs="*", help="plant overlays of the starting model (default: config/plant.toml alone)")
     q.add_argument("--controllers", nargs="*", help="controller files (default config/controllers.toml)")
     q.add_argument("--workers", type=int, default=None, help="processes for the Jacobian (default: all cores)")

@@ -69,6 +69,8 @@ class Experiment:
     coolant_C: float
     ambient_C: float
     injection_step: int | None = None  # first step with injection enabled
+    battery_current_A: np.ndarray = field(default_factory=lambda: np.zeros(0))  # PLANT_ELEC, at elec_step (discharge positive)
+    starter_speed_rpm: np.ndarray = field(default_factory=lambda: np.zeros(0))  # PLANT_ELEC starter shaft speed, at elec_step
     check: CheckReport | None = field(default=None, repr=False)
 
     @property
@@ -159,7 +161,7 @@ def load_experiment(
     rx = Receiver(codec, max_counter_delta=15, accept=USED_MESSAGES)
     cmd_by_step: dict[int, ActuatorCommand] = {}
     crank: list[tuple[int, float]] = []
-    elec: list[tuple[int, float, float]] = []
+    elec: list[tuple[int, float, float, float, float]] = []
     coolant: list[tuple[float, float]] = []
     ambient: list[tuple[float, float]] = []
     unwrap = {"PLANT_CRANK": None, "SUP_ENGINE_CMD": None}
@@ -188,7 +190,7 @@ def load_experiment(
         elif r.name == "PLANT_ELEC":
             # sent in the same burst as that step's PLANT_CRANK, which comes last (plant_sim.node)
             k = last_crank_step + 1
-            elec.append((k, float(s["StarterCurrent"]), float(s["BatteryVoltage"])))
+            elec.append((k, float(s["StarterCurrent"]), float(s["BatteryVoltage"]), float(s["BatteryCurrent"]), float(s["StarterSpeed"])))
         elif r.name == "ET1":
             if s["EngCoolantTemp"] is not None:
                 coolant.append((last_crank_step + 1, float(s["EngCoolantTemp"])))
@@ -214,6 +216,8 @@ def load_experiment(
     es = np.array([e[0] for e in elec], dtype=int)
     ei = np.array([e[1] for e in elec])
     ev = np.array([e[2] for e in elec])
+    eb = np.array([e[3] for e in elec])
+    ew = np.array([e[4] for e in elec])
     pre = es < key_step
     if not pre.any():
         raise TraceError(f"{p}: no PLANT_ELEC frame before the key event; the rest voltage (initial state of charge) is unknown")
@@ -240,6 +244,8 @@ def load_experiment(
         coolant_C=float(np.mean(cool)),
         ambient_C=float(np.mean(amb)),
         injection_step=inj,
+        battery_current_A=eb,
+        starter_speed_rpm=ew,
         check=report,
     )
     log.info(

@@ -17,7 +17,15 @@ Test cases (docs/MODEL.md section 3, Table 3):
 ``3``   full starts with injection to normal idle by the supervisor's
         traditional start (ECU PID), three runs ``3-1`` (training), ``3-2`` and
         ``3-3`` (validation) at slightly different temperature and state of
-        charge (the paper's tests were all at about 25 degC).
+        charge (the paper's tests were all at about 25 degC);
+``4``   crank inertia (not in Table 3; issue 17): the ESS motor, a torque-controlled machine
+        whose torque is its command (docs/MODEL.md section 2.6), first spun on its own with the
+        pinion out (:data:`INERTIA_SPIN_TORQUE_NM` for :data:`INERTIA_SPIN_S`, then coasting to
+        rest: its own inertia and drag, from the starter speed on ``PLANT_ELEC``), then meshed at
+        rest and stepped between two known torques (:data:`INERTIA_STEPS_NM`) with the belt off
+        and no injection: each step changes the crank's acceleration by RG dtau / (J1 + RG^2 JS)
+        while friction and the gas torque, functions of speed and angle, do not jump - so the
+        steps fix the crank inertia J1 and with it JE (eq. (6)); released, the engine runs down.
 
 Which conditions a run had (belt on or off) is a fact of the test set-up that
 no frame carries; :data:`RUNS` is the one place it is written down and the
@@ -53,6 +61,22 @@ BENCH_KEY_S = 1.0
 # reach its steady cranking speed, ~1 s, and to see 1.5 s of it; the run-down
 # after release separates inertia from the starter torque).
 BENCH_CRANK_S = 2.5
+# Test-bench script of case 4 (judgement, from the ESS motor's ratings in config/plant.toml
+# [ess_starter]): 1 N m on the free rotor (1e-3 kg m2, 0.2 N m drag) reaches ~3000 rpm in 0.4 s and
+# coasts to rest in ~1.6 s, well inside the 12000 rpm limit; then meshed at rest and stepped
+# run up at 12 N m to ~450 rpm and stepped between 7 and 3 N m (77 / 33 N m at the crank, about
+# the ~55 N m it needs there +-22 N m) every 0.25 s: the crank swings +-30 rpm about ~450 rpm, where
+# the motor is limited neither by its 8 kW nor by the 700 A DC limit (~400 A at 7 N m), so its
+# torque is the command, and the rotor's drag keeps the over-running clutch locked.
+INERTIA_SPIN_TORQUE_NM = 1.0
+INERTIA_SPIN_S = 0.4
+INERTIA_MESH_AT_S = 2.3  # after the key event: the free rotor is at rest again
+INERTIA_STEPS_AT_S = 2.45  # after the key event: the pinion has meshed (30 ms) and settled
+INERTIA_RUNUP_NM = 12.0  # 132 N m at the crank: over the first compressions from rest (8 N m is the smallest peak that restarts every stop, config/plant.toml [ess_starter])
+INERTIA_RUNUP_S = 0.5  # to ~450 rpm, where 5 N m about holds the speed
+INERTIA_STEPS_NM = (6.0, 1.5)
+INERTIA_STEP_S = 0.25
+INERTIA_STEP_PAIRS = 6
 
 
 @dataclass(frozen=True)
@@ -68,6 +92,7 @@ class RunSpec:
     soc: float
     coolant_C: float
     seed: int
+    script: str = "crank"  # bench script of an open-loop run: "crank" (cases 1-2) or "inertia" (case 4)
 
     @property
     def file_name(self) -> str:
@@ -80,8 +105,36 @@ RUNS: dict[str, RunSpec] = {
     "3-1": RunSpec("3-1", "3", True, True, True, 6.0, 0.90, 25.0, 131),
     "3-2": RunSpec("3-2", "3", True, True, True, 6.0, 0.80, 23.0, 132),
     "3-3": RunSpec("3-3", "3", True, True, True, 6.0, 0.85, 27.0, 133),
+    "4": RunSpec("4", "4", False, False, False, 9.0, 0.90, 25.0, 104, script="inertia"),
 }
-CASES: dict[str, tuple[str, ...]] = {"1": ("1",), "2": ("2",), "3": ("3-1", "3-2", "3-3")}
+CASES: dict[str, tuple[str, ...]] = {"1": ("1",), "2": ("2",), "3": ("3-1", "3-2", "3-3"), "4": ("4",)}
+
+
+def bench_signals(spec: RunSpec, t_s: float) -> dict[str, float]:
+    """``SUP_ENGINE_CMD`` signals of the test bench's script at time ``t_s`` (open-loop runs)."""
+    sig = {"SolenoidCmd": 0, "StarterMode": 0, "InjectionEnable": 0, "StarterTorqueCmd": 0.0, "FuelMassCmd": 0.0}
+    tk = t_s - BENCH_KEY_S
+    if spec.script == "crank":
+        sig["SolenoidCmd"] = int(0.0 <= tk < BENCH_CRANK_S)
+        return sig
+    if spec.script != "inertia":
+        raise ValueError(f"unknown bench script {spec.script!r}")
+    if tk < 0.0:
+        return sig
+    sig["StarterMode"] = 1
+    if tk < INERTIA_SPIN_S:
+        sig["StarterTorqueCmd"] = INERTIA_SPIN_TORQUE_NM
+        return sig
+    t_steps = INERTIA_STEPS_AT_S + INERTIA_RUNUP_S
+    t_end = t_steps + 2 * INERTIA_STEP_PAIRS * INERTIA_STEP_S
+    if INERTIA_MESH_AT_S <= tk < t_end:
+        sig["SolenoidCmd"] = 1
+        if tk >= t_steps:
+            i = int((tk - t_steps) // INERTIA_STEP_S) % 2
+            sig["StarterTorqueCmd"] = INERTIA_STEPS_NM[i]
+        elif tk >= INERTIA_STEPS_AT_S:
+            sig["StarterTorqueCmd"] = INERTIA_RUNUP_NM
+    return sig
 
 
 def true_machine_params(machine: tuple[str | Path, ...] | None = None) -> PlantParams:
@@ -130,7 +183,8 @@ class _TestRig:
 
 
 def _bench_run(pn: PlantNode, codec: MessageCodec, spec: RunSpec, writer: can.Listener) -> int:
-    """Cases 1-2: solenoid on at the key event for BENCH_CRANK_S, battery-fed starter, no injection."""
+    """Open-loop bench runs (:func:`bench_signals`): cases 1-2 (solenoid on at the key event for
+    BENCH_CRANK_S, battery-fed starter) and case 4 (the ESS motor's script); no injection."""
     tx = Transmitter(codec, "SUPERVISOR")
     n_steps = int(round(spec.duration_s / pn.dt))
     frames = 0
@@ -139,19 +193,7 @@ def _bench_run(pn: PlantNode, codec: MessageCodec, spec: RunSpec, writer: can.Li
             writer.on_message_received(f)
             frames += 1
         t = pn.t_s
-        sol = BENCH_KEY_S <= t < BENCH_KEY_S + BENCH_CRANK_S
-        cmd = tx.frame(
-            "SUP_ENGINE_CMD",
-            {
-                "SolenoidCmd": int(sol),
-                "StarterMode": 0,
-                "InjectionEnable": 0,
-                "StarterTorqueCmd": 0.0,
-                "FuelMassCmd": 0.0,
-                "StepEcho": pn.step_k & 0xFFFF,
-            },
-            t,
-        )
+        cmd = tx.frame("SUP_ENGINE_CMD", {**bench_signals(spec, t), "StepEcho": pn.step_k & 0xFFFF}, t)
         writer.on_message_received(cmd)
         frames += 1
         pn.on_frame(cmd)

@@ -61,6 +61,7 @@ class Estimate:
     true: float | None = None
     # largest relative shift of this estimate when a not-determined parameter (key) is moved by +-nuisance_spread_frac
     sensitivity: dict[str, float] = field(default_factory=dict)
+    local: bool = False  # fitted only to absorb its share of this stage's runs; not carried to later stages (Stage.carries)
 
     @property
     def relative_se(self) -> float:
@@ -75,6 +76,11 @@ class Estimate:
     def identifiable(self) -> bool:
         """Determined by the data to :attr:`max_resolution` on its own (not only as a combination with a fixed parameter)."""
         return self.resolution <= self.max_resolution and not self.lumped_with
+
+    @property
+    def reported_identified(self) -> bool:
+        """Reported as an identified value of the machine: identifiable and carried on."""
+        return self.identifiable and not self.local
 
 
 @dataclass
@@ -93,6 +99,8 @@ class StageResult:
     def values(self) -> dict[str, float]:
         out: dict[str, float] = {}
         for e, s in zip(self.estimates, self._specs()):
+            if not s.model_key or e.local:
+                continue
             out[e.key] = e.value
             for t in s.tied:
                 out[t] = e.value
@@ -162,12 +170,18 @@ class Fitter:
         truth: PlantParams | None = None,
         undetermined: Sequence[str] = (),
         keep_lumped: bool = True,
+        identified: Sequence[str] = (),
     ) -> StageResult:
         """Screen, fit, check the standard errors, refit without the ill-determined; see the module docstring.
 
         ``undetermined``: keys earlier stages fixed at their defaults because
         the data did not determine them; with this stage's own such keys they
-        are the nuisance parameters of :meth:`_sensitivity`.  ``keep_lumped``
+        are the nuisance parameters of :meth:`_sensitivity`, moved by their
+        prior uncertainty ``[lumping] nuisance_spread_frac``; ``identified``:
+        keys earlier stages identified - those of them in ``stage.depends``
+        are moved by their identification tolerance ``[resolution]
+        max_resolution_frac`` (an identified value is trusted that far, no
+        further).  ``keep_lumped``
         False: a lumped estimate is fixed at its default and the stage refitted
         (for every stage but the last, whose effective values bias nothing).
         """
@@ -183,7 +197,7 @@ class Fitter:
             x = np.ones(len(specs))
             J, f0 = self._jacobian_at(pool, x0, x, None)
             cost_initial = 0.5 * float(f0 @ f0)
-            keep = screen(J, [s.label for s in specs], fixed_reason, [s.key for s in specs], self.settings.screening.max_abs_correlation)
+            keep = screen(J, [s.label for s in specs], fixed_reason, [s.key for s in specs], self.settings.screening.max_abs_correlation if stage.screen else 1.0)
         finally:
             if pool is not None:
                 pool.shutdown()
@@ -206,7 +220,11 @@ class Fitter:
                 est, C = [], np.zeros((0, 0))
                 break
         if est:
-            nuisance = [k for k in list(undetermined) + list(fixed_reason) if k not in {e.key for e in est}]
+            own = {e.key for e in est}
+            nuisance = {k: self.settings.lumping.nuisance_spread_frac for k in list(undetermined) + list(fixed_reason) if k not in own}
+            for k in stage.depends:
+                if k in identified and k not in own and k not in nuisance:
+                    nuisance[k] = max_res
             self._sensitivity(stage, exps, specs, fixed, est, nuisance)
             lumped = [e for e in est if not e.identifiable]
             if lumped and not keep_lumped:
@@ -226,13 +244,16 @@ class Fitter:
                     est, C, cost, nfev = self._solve_pooled(exps, stage, specs, fixed)
                     for e in est:  # from the first pass (the refit is not repeated for the smaller set)
                         e.sensitivity = sens[e.key]
+        if stage.carries is not None:
+            for e in est:
+                e.local = e.key not in stage.carries
         if truth is not None:
             for e in est:
                 e.true = get_value(truth, e.key)
         return StageResult(stage, est, C, fixed_reason, cost_initial, cost, nfev, self.evaluations - ev0, time.perf_counter() - t0, screening)
 
-    def _sensitivity(self, stage: Stage, exps: Sequence[Experiment], specs: list[ParamSpec], fixed: dict[str, float], est: list[Estimate], nuisance: Sequence[str]) -> None:
-        """Refit with each nuisance parameter moved by +-nuisance_spread_frac; store every estimate's largest relative shift.
+    def _sensitivity(self, stage: Stage, exps: Sequence[Experiment], specs: list[ParamSpec], fixed: dict[str, float], est: list[Estimate], nuisance: dict[str, float]) -> None:
+        """Refit with each nuisance parameter moved by +- its spread (``nuisance``: key -> fraction); store every estimate's largest relative shift.
 
         The Jacobian correlations are local (1 % steps on a cost that is rough
         on that scale) and missed the trade-off that matters here: on case 3-1
@@ -244,11 +265,11 @@ class Fitter:
         lump = self.settings.lumping
         sol = {**fixed, **values_of(specs, np.ones(len(est)), np.array([e.value for e in est]))}
         base_vals = with_values(self.base, sol)
-        for key in nuisance:
+        for key, spread in nuisance.items():
             v0 = get_value(base_vals, key)
             lo, hi = param_range(key)
             for sign in (1.0, -1.0):
-                v = v0 * (1.0 + sign * lump.nuisance_spread_frac)
+                v = v0 * (1.0 + sign * spread)
                 if (hi is not None and v > hi) or (lo is not None and v < lo):
                     continue
                 moved = dict(sol)

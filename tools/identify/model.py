@@ -25,7 +25,7 @@ from plant_sim.plant import InitialConditions, Plant, PlantInputs
 from tools.identify.data import Experiment
 from tools.identify.params import ResidualParams
 
-__all__ = ["get_value", "param_range", "with_values", "model_params", "SimOut", "simulate", "nrmse_fit", "smooth", "speed_window"]
+__all__ = ["get_value", "param_range", "with_values", "model_params", "SimOut", "simulate", "nrmse_fit", "smooth", "speed_window", "mesh_step", "free_rotor_window", "steps_window"]
 
 
 def get_value(p: PlantParams, key: str) -> float:
@@ -68,18 +68,19 @@ def model_params(base: PlantParams) -> PlantParams:
 class SimOut:
     speed_rpm: np.ndarray  # at exp.speed_step
     starter_current_A: np.ndarray  # at exp.elec_step
+    starter_speed_rpm: np.ndarray | None = None  # at exp.elec_step
 
 
 @functools.lru_cache(maxsize=1)
-def _bus_grid() -> tuple[float, float, float, float]:
-    """(speed LSB, current LSB, current min, current max) of the signals the model's outputs stand for (the DBC)."""
+def _bus_grid() -> tuple[float, float, float, float, float]:
+    """(speed LSB, current LSB, current min, current max, starter speed LSB) of the signals the model's outputs stand for (the DBC)."""
     codec = load_codec()
 
     def scale(msg: str, sig: str) -> float:
         return next(s.scale for s in codec.by_name[msg].signals if s.name == sig)
 
     lo, hi = codec.signal_range("PLANT_ELEC", "StarterCurrent")
-    return scale("PLANT_CRANK", "EngineSpeedHr"), scale("PLANT_ELEC", "StarterCurrent"), lo, hi
+    return scale("PLANT_CRANK", "EngineSpeedHr"), scale("PLANT_ELEC", "StarterCurrent"), lo, hi, scale("PLANT_ELEC", "StarterSpeed")
 
 
 def simulate(params: PlantParams, exp: Experiment) -> SimOut:
@@ -91,17 +92,23 @@ def simulate(params: PlantParams, exp: Experiment) -> SimOut:
     n = exp.n_steps
     speed = np.zeros(n + 1)
     cur = np.zeros(n + 1)
+    sspd = np.zeros(n + 1)
     dt = exp.dt_s
     step = plant.step
     for k, cmd in enumerate(exp.commands):
         r = step(cmd, inputs, dt)
         speed[k + 1] = r.engine_speed_rpm
         cur[k + 1] = r.starter_current_A
+        sspd[k + 1] = r.starter_speed_rpm
     ks = np.clip(exp.speed_step, 0, n)
     ke = np.clip(exp.elec_step, 0, n)
     # the bus quantises; the model's outputs go through the same DBC resolution
-    speed_lsb, cur_lsb, cur_lo, cur_hi = _bus_grid()
-    return SimOut(np.round(speed[ks] / speed_lsb) * speed_lsb, np.round(np.clip(cur[ke], cur_lo, cur_hi) / cur_lsb) * cur_lsb)
+    speed_lsb, cur_lsb, cur_lo, cur_hi, sspd_lsb = _bus_grid()
+    return SimOut(
+        np.round(speed[ks] / speed_lsb) * speed_lsb,
+        np.round(np.clip(cur[ke], cur_lo, cur_hi) / cur_lsb) * cur_lsb,
+        np.round(np.maximum(sspd[ke], 0.0) / sspd_lsb) * sspd_lsb,
+    )
 
 
 def nrmse_fit(y: np.ndarray, yhat: np.ndarray) -> float:
@@ -119,19 +126,49 @@ def smooth(y: np.ndarray, samples: int) -> np.ndarray:
     return uniform_filter1d(y, size=samples, mode="nearest")
 
 
-def speed_window(exp: Experiment, from_injection: bool, rp: ResidualParams) -> np.ndarray:
+def mesh_step(exp: Experiment) -> int | None:
+    """First step from the key event with the solenoid commanded on (the pinion meshing), or None."""
+    return next((k for k in range(exp.key_step, exp.n_steps) if exp.commands[k] is not None and exp.commands[k].solenoid), None)  # type: ignore[union-attr]
+
+
+def free_rotor_window(exp: Experiment) -> np.ndarray:
+    """Mask of the ``PLANT_ELEC`` samples from the key event to the meshing: the starter turning on its own (case 4)."""
+    on = mesh_step(exp)
+    end = exp.n_steps if on is None else on
+    return (exp.elec_step >= exp.key_step) & (exp.elec_step < end)
+
+
+def steps_window(exp: Experiment, edge_s: float) -> np.ndarray:
+    """Mask of the speed samples of case 4's torque steps: from the first change of the starter
+    torque command after the run-up to the release, ``edge_s`` inside either end."""
+    on = mesh_step(exp)
+    cmds = exp.commands
+    tq = [0.0 if c is None else c.starter_torque_cmd_Nm for c in cmds]
+    k_run = next((k for k in range(on or 0, exp.n_steps) if tq[k] > 0.0), None) if on is not None else None
+    if k_run is None:
+        return np.zeros(exp.speed_step.size, dtype=bool)
+    k_step = next((k for k in range(k_run, exp.n_steps) if tq[k] != tq[k_run]), exp.n_steps)
+    rel = next((k for k in range(k_step, exp.n_steps) if cmds[k] is not None and not cmds[k].solenoid), exp.n_steps)  # type: ignore[union-attr]
+    e = int(round(edge_s / exp.dt_s))
+    return (exp.speed_step >= k_step + e) & (exp.speed_step < rel - e)
+
+
+def speed_window(exp: Experiment, from_injection: bool, rp: ResidualParams, rundown: bool = True) -> np.ndarray:
     """Mask of the speed samples a stage fits.
 
     From the key event (or the first injection) to the end of the run, or, for
     a run whose starter is released without injection, until the measured
     (smoothed over ``rp.smooth_window_s``) speed falls below
-    ``rp.rundown_end_rpm`` in the run-down.
+    ``rp.rundown_end_rpm`` in the run-down (``rundown`` False: until the release).
     """
     k0 = exp.injection_step if (from_injection and exp.injection_step is not None) else exp.key_step
     m = exp.speed_step >= k0
     if exp.injection_step is None:
-        rel = next((k for k in range(exp.key_step, exp.n_steps) if exp.commands[k] is not None and not exp.commands[k].solenoid), None)  # type: ignore[union-attr]
-        if rel is not None:
+        on = mesh_step(exp)
+        rel = None if on is None else next((k for k in range(on, exp.n_steps) if exp.commands[k] is not None and not exp.commands[k].solenoid), None)  # type: ignore[union-attr]
+        if rel is not None and not rundown:
+            m &= exp.speed_step < rel
+        elif rel is not None:
             ys = smooth(exp.speed_rpm, int(round(rp.smooth_window_s / exp.dt_s)))
             below = np.flatnonzero((exp.speed_step > rel) & (ys < rp.rundown_end_rpm))
             if below.size:

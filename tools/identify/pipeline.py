@@ -1,8 +1,10 @@
 """The paper's parameterisation procedure (section 3.2, Table 3) on recorded traces: :func:`identify`.
 
 Reads only the traces of the test runs (:data:`tools.identify.experiment.RUNS`),
-fits the three stages in order (:data:`tools.identify.stages.STAGES`, each
-stage's values fixed for the next), the ECU PID gains from case 3-1, and the
+fits the stages in order (:data:`tools.identify.stages.STAGES`: B the battery
+from case 1's voltage and current, 1 the starter and friction, J the crank
+inertia from case 4, 2 the alternator, 3 the combustion; each stage's values
+fixed for the next), the ECU PID gains from case 3-1, and the
 validation fits of the identified and the default model on every run; writes
 the outputs (:mod:`tools.identify.report`) when given a directory.
 """
@@ -19,6 +21,7 @@ import numpy as np
 from ess import paths
 from ess.errors import UserError
 from plant_sim.params import load_plant_params
+from tools.identify.battery import fit_battery
 from tools.identify.data import load_experiment
 from tools.identify.experiment import RUNS
 from tools.identify.fitter import Fitter
@@ -83,13 +86,22 @@ def identify(
     fitter = Fitter(base, workers=workers, progress=cb, settings=settings)
     fixed: dict[str, float] = {}
     undetermined: list[str] = []
+    identified: list[str] = []
     stages = []
     try:
         for i, st in enumerate(STAGES):
-            r = fitter.fit_stage(st, [exps[x] for x in st.runs], fixed, truth, undetermined, keep_lumped=i == len(STAGES) - 1)
+            if st.closed_form:
+                r = fit_battery(st, [exps[x] for x in st.runs], base, settings, truth)
+            else:
+                r = fitter.fit_stage(st, [exps[x] for x in st.runs], fixed, truth, undetermined, keep_lumped=i == len(STAGES) - 1, identified=identified)
             stages.append(r)
             fixed.update(r.values())
-            undetermined += list(r.fixed)
+            # a key a later stage determines is no longer a nuisance of the stages after it; one a
+            # later stage cannot resolve keeps the earlier stage's value and standing
+            now = {e.key for e in r.estimates if e.reported_identified}
+            local = {e.key for e in r.estimates if e.local} | ({k for k in r.fixed} - set(st.carries) if st.carries is not None else set())
+            undetermined = [k for k in undetermined if k not in now] + [k for k in r.fixed if k not in undetermined and k not in identified and k not in local]
+            identified += [k for k in now if k not in identified]
     finally:
         close()
     pid = fit_pid(exps["3-1"], tuple(controllers), settings.pid)

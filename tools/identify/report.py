@@ -111,7 +111,7 @@ def _report_md(res: IdentificationResult) -> str:
             L.append("|---|---|---|---|---|---|---|---|")
             for e in st.estimates:
                 tr = "" if e.true is None else f"{e.true:.5g} ({100 * (e.value / e.true - 1):+.1f} %)"
-                ident = "yes" if e.identifiable else "no: lumped"
+                ident = ("local, not carried" if e.local else "yes") if e.identifiable else "no: lumped"
                 L.append(f"| {e.label} | `{e.key}` | {e.default:.5g} | {e.value:.5g} | {e.se:.2g} ({100 * e.relative_se:.2f} %) | {100 * e.resolution:.1f} % | {ident} | {tr} |")
             L.append("")
             if any(e.sensitivity for e in st.estimates):

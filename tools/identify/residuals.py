@@ -23,7 +23,7 @@ import numpy as np
 
 from plant_sim.params import PlantParams
 from tools.identify.data import Experiment
-from tools.identify.model import simulate, smooth, speed_window, with_values
+from tools.identify.model import free_rotor_window, simulate, smooth, speed_window, steps_window, with_values
 from tools.identify.params import ResidualParams
 from tools.identify.stages import ParamSpec, Stage
 
@@ -61,16 +61,29 @@ def residual(x: np.ndarray, x0: np.ndarray) -> np.ndarray:
     blocks = []
     for exp in _W["experiments"]:
         out = simulate(p, exp)
-        m = speed_window(exp, stage.from_injection, rp)
         ns = int(round(rp.smooth_window_s / exp.dt_s))
-        y = smooth(exp.speed_rpm, ns)[m]
-        blocks.append((smooth(out.speed_rpm, ns)[m] - y) / (np.std(y) * math.sqrt(y.size)))
+        if stage.highpass_s > 0.0:
+            m = steps_window(exp, stage.highpass_s / 2)
+            nh = int(round(stage.highpass_s / exp.dt_s))
+            y = (smooth(exp.speed_rpm, ns) - smooth(exp.speed_rpm, nh))[m]
+            ym = (smooth(out.speed_rpm, ns) - smooth(out.speed_rpm, nh))[m]
+        else:
+            m = speed_window(exp, stage.from_injection, rp, stage.rundown)
+            y = smooth(exp.speed_rpm, ns)[m]
+            ym = smooth(out.speed_rpm, ns)[m]
+        blocks.append((ym - y) / (np.std(y) * math.sqrt(y.size)))
         if stage.use_current:
             ks = exp.speed_step[m]
             me = (exp.elec_step >= ks[0]) & (exp.elec_step <= ks[-1])
             ne = max(1, int(round(ns * exp.speed_step.size / max(exp.elec_step.size, 1))))
             yi = smooth(exp.starter_current_A, ne)[me]
             blocks.append((smooth(out.starter_current_A, ne)[me] - yi) / (np.std(yi) * math.sqrt(yi.size)))
+        if stage.use_starter_speed and out.starter_speed_rpm is not None:
+            mf = free_rotor_window(exp)
+            if mf.sum() > 2:
+                ne = max(1, int(round(ns * exp.speed_step.size / max(exp.elec_step.size, 1))))
+                yw = smooth(exp.starter_speed_rpm, ne)[mf]
+                blocks.append((smooth(out.starter_speed_rpm, ne)[mf] - yw) / (np.std(yw) * math.sqrt(yw.size)))
     return np.concatenate(blocks)
 
 

@@ -53,6 +53,7 @@ def result_json(res: IdentificationResult) -> dict[str, Any]:
                         "resolution": _finite(e.resolution),
                         "true": e.true,
                         "identifiable": e.identifiable,
+                        "local": e.local,
                         "lumped_with": {k: _finite(v) for k, v in e.lumped_with.items()},
                         "sensitivity": {k: _finite(v) for k, v in e.sensitivity.items()},
                     }

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["ParamSpec", "Stage", "STAGES"]
+__all__ = ["ParamSpec", "Stage", "STAGES", "BATTERY_OCV_KEY"]
 
 
 @dataclass(frozen=True)
@@ -23,6 +23,7 @@ class ParamSpec:
     tied: tuple[str, ...] = ()  # set to the same value (e.g. k_tau = kS for an SI DC motor)
     lo: float = 0.5  # bounds as factors of the starting value
     hi: float = 2.0
+    model_key: bool = True  # False: a reported quantity that is no key of PlantParams (the battery's OCV at the test's SoC)
 
 
 @dataclass(frozen=True)
@@ -36,9 +37,42 @@ class Stage:
     from_injection: bool  # residual window starts at the first injection (else at the key event)
     description: str
     structural: tuple[tuple[str, str], ...] = ()  # (parameter, why these experiments cannot determine it)
+    use_starter_speed: bool = False  # fit the starter shaft speed while it turns on its own (case 4)
+    # parameters an earlier stage identified that this stage's outputs depend on: the lumping test
+    # moves them by their identification tolerance ([resolution] max_resolution_frac) and refits
+    depends: tuple[str, ...] = ()
+    closed_form: bool = False  # fitted by its own linear regression (tools.identify.battery), not the simulator
+    screen: bool = True  # the correlation screening at the starting point (tools.identify.fitter.screen)
+    rundown: bool = True  # fit the run-down after the starter's release (else the speed window ends there)
+    # > 0: fit the speed band-passed - the smoothed speed less its moving average over this window
+    # (one period of case 4's torque steps), over the steps only: what the steps do, without the
+    # slow run-up and drift that friction and inertia share
+    highpass_s: float = 0.0
+    # the keys this stage determines for the later stages (default: all its candidates); the others
+    # are fitted only so that they do not bias these, and keep the earlier stages' values and standing
+    carries: tuple[str, ...] | None = None
 
+
+BATTERY_OCV_KEY = "battery.ocv_at_test_soc_V"
 
 STAGES: tuple[Stage, ...] = (
+    Stage(
+        "B",
+        ("1", "4"),
+        (
+            ParamSpec("battery.internal_resistance_ohm", "R0 (battery, per unit)"),
+            ParamSpec(BATTERY_OCV_KEY, "OCV (battery, at run 1's SoC)", model_key=False),
+        ),
+        use_current=False,
+        from_injection=False,
+        description="cases 1 and 4, PLANT_ELEC battery voltage against battery current: internal resistance and OCV, eq. (40) (before the starter, so that RS is the motor's own)",
+        structural=(
+            ("battery.resistance_temp_coeff_per_degC", "all tests at about 25 degC, where Rint has no temperature term; kept at its default (the lumping test moves it)"),
+            ("battery.resistance_soc_factor", "one SoC per run: only Rint(SoC) is measured, R0 through the configured SoC factor (the lumping test moves it)"),
+            ("battery.ocv_V map", "one SoC: the OCV at the test's SoC, not the map; the model starts from the rest voltage through the map either way"),
+        ),
+        closed_form=True,
+    ),
     Stage(
         "1",
         ("1",),
@@ -53,14 +87,43 @@ STAGES: tuple[Stage, ...] = (
         ),
         use_current=True,
         from_injection=False,
-        description="case 1: starter motor, engine inertia and friction (alternator belt off, no injection)",
+        description="case 1: starter motor, engine inertia and friction (alternator belt off, no injection), the battery of stage B fixed",
+        depends=("battery.internal_resistance_ohm",),
         structural=(
             ("engine.flywheel_*, belt.crank_pulley_inertia_kgm2, load.inertia_kgm2", "on the crank with JE: only the sum J1 enters the speed; kept at data sheet / geometry values"),
-            ("starter.cable_resistance_ohm, battery.internal_resistance_ohm", "in series with RS: only the sum limits the current; kept at data sheet values"),
+            ("starter.cable_resistance_ohm", "in series with RS between the battery terminals (where PLANT_ELEC measures the voltage) and the motor: only RS + cable enters; kept at its geometry value (2 m of 35 mm2 copper + contacts)"),
             ("starter.friction_Nm", "while meshed it acts on the crank as RG x drag, inseparable from afr1; kept at its default"),
             ("friction.bfr*_per_degC", "all tests at one temperature (about 25 degC): a and b of eq. (18) cannot be separated; b kept at its default, a fitted"),
             ("starter.inductance_H", "L/R = 6 ms is below the 10 ms current sample period; kept at its default"),
         ),
+    ),
+    Stage(
+        "J",
+        ("4",),
+        (
+            ParamSpec("engine.engine_inertia_kgm2", "JE"),
+            ParamSpec("ess_starter.inertia_kgm2", "JS (ESS motor)"),
+            ParamSpec("ess_starter.friction_Nm", "ESS motor drag"),
+            ParamSpec("friction.afr1_Nm", "afr1"),
+            ParamSpec("friction.afr2_Nm_s_per_rad", "afr2"),
+            ParamSpec("friction.kfr0_Nm_per_Pa", "kfr0"),
+        ),
+        use_current=False,
+        from_injection=False,
+        description="case 4: crank inertia from ESS motor torque steps at known torque (the free rotor's spin first: its own inertia and drag), Coulomb friction re-fitted; up to the release",
+        structural=(
+            ("engine.flywheel_*, belt.crank_pulley_inertia_kgm2, load.inertia_kgm2", "on the crank with JE: the steps fix J1 = JE + JF + J12 + pumps; JE is J1 less the Table 1 / geometry values of the others"),
+            ("ess_starter.torque_time_constant_s", "5 ms current loop: shifts each 0.25 s step by 2 %, not its slope; kept at its default"),
+            ("friction.afr2_Nm_s_per_rad, friction.kfr0_Nm_per_Pa", "the steps swing the crank by +-30 rpm about 480 rpm: no speed or load range to separate them from afr1; stage 1's values (the lumping test moves them)"),
+        ),
+        use_starter_speed=True,
+        # the free rotor's inertia and drag are strongly correlated at the starting point by design (one
+        # spin-up, one coast: two slopes for two unknowns); the resolution and lumping tests decide
+        screen=False,
+        rundown=False,
+        # friction is re-fitted only to absorb its share of the steps; stage 1 keeps it (over 450-520 rpm
+        # afr2 and kfr0 are not separable from afr1, and a local value carried on biased stage 3)
+        carries=("engine.engine_inertia_kgm2", "ess_starter.inertia_kgm2", "ess_starter.friction_Nm"),
     ),
     Stage(
         "2",
@@ -72,6 +135,7 @@ STAGES: tuple[Stage, ...] = (
         use_current=False,
         from_injection=False,
         description="case 2: alternator inertia (all components, no injection)",
+        depends=("engine.engine_inertia_kgm2",),
         structural=(("belt.alternator_pulley_inertia_kgm2", "with JA: only J2 = JA + J21 enters; kept at its geometry value"),),
     ),
     Stage(
@@ -88,6 +152,7 @@ STAGES: tuple[Stage, ...] = (
         use_current=False,
         from_injection=True,
         description="case 3-1: combustion parameters (injection to normal idle)",
+        depends=("engine.engine_inertia_kgm2", "battery.internal_resistance_ohm"),
         structural=(
             ("combustion.wiebe_a_*", "a = 6.9 fixes the burnt fraction at the end of each phase (99.9 %); a trade-off with the durations, kept at the literature value"),
             ("combustion.watson_*", "premixed fraction correlation (Watson et al. 1980); its effect on the speed is that of delta-theta_p"),
