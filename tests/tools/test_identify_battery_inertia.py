@@ -7,7 +7,9 @@ and whose engine inertia J_E is -20 % (with the starter's RS -10 % and kS +4 %):
   5 %, reports them identified, and its lumping test moved the SoC factor;
 * with stage B's battery, stage 1 reports RS identified within 5 % (before,
   the fit folded the battery's +30 % into RS: +8.7-9.5 %, reported identified);
-* stage J recovers J_E within 5 % (J_E is 6 % of the crank's J1: 0.3 % of J1).
+* stage J (case 4: the ESS motor spun free, then stepped at known torque about
+  a held speed) recovers J_E within 5 % (J_E is 6 % of the crank's J1: 0.3 %
+  of J1) and reports it identified although afr2 and kfr0 are moved by +-20 %.
 
 The whole identification on three machines is tests/tools/test_identify_machines.py (slow).
 """
@@ -23,7 +25,7 @@ import pytest
 from plant_sim.params import load_plant_params
 from tools.identify.battery import battery_regression, fit_battery
 from tools.identify.data import load_experiment
-from tools.identify.experiment import RUNS, bench_signals, run_experiment
+from tools.identify.experiment import RUNS, BenchScript, bench_signals, run_experiment
 from tools.identify.fitter import Fitter
 from tools.identify.model import with_values
 from tools.identify.params import load_identify_params
@@ -53,11 +55,19 @@ def test_case4_script_spins_the_free_rotor_then_steps_the_meshed_motor() -> None
     free = bench_signals(spec, 1.2)
     assert free["StarterMode"] == 1 and free["SolenoidCmd"] == 0 and free["StarterTorqueCmd"] > 0
     assert bench_signals(spec, 3.0)["StarterTorqueCmd"] == 0.0  # coasting, pinion out
-    steps = {bench_signals(spec, t)["StarterTorqueCmd"] for t in np.arange(4.0, 6.9, 0.01)}
-    assert steps == {6.0, 1.5}
-    assert all(bench_signals(spec, t)["SolenoidCmd"] == 1 for t in np.arange(3.3, 6.9, 0.01))
-    assert bench_signals(spec, 8.0) == {"SolenoidCmd": 0, "StarterMode": 1, "InjectionEnable": 0, "StarterTorqueCmd": 0.0, "FuelMassCmd": 0.0}
+    steps = {bench_signals(spec, t)["StarterTorqueCmd"] for t in np.arange(4.0, 9.5, 0.01)}
+    assert steps == {3.75 + 3.0, 3.75 - 3.0}  # at the held speed: the PI's start +- the step
+    assert all(bench_signals(spec, t)["SolenoidCmd"] == 1 for t in np.arange(3.31, 9.5, 0.01))
+    assert bench_signals(spec, 10.0) == {"SolenoidCmd": 0, "StarterMode": 1, "InjectionEnable": 0, "StarterTorqueCmd": 0.0, "FuelMassCmd": 0.0}
     assert bench_signals(RUNS["1"], 2.0)["SolenoidCmd"] == 1 and bench_signals(RUNS["1"], 4.0)["SolenoidCmd"] == 0
+
+
+def test_case4_bench_holds_the_mean_speed_on_a_lighter_machine() -> None:
+    """The PI under the steps raises or lowers the mean torque with the machine's friction."""
+    script = BenchScript(RUNS["4"], 0.002)
+    t = np.arange(4.0, 9.0, 0.002)
+    slow = [script.signals(x, 400.0)["StarterTorqueCmd"] for x in t]  # below the held 480 rpm
+    assert script.mean_Nm > 3.75 + 0.5 and max(slow) <= 12.0
 
 
 def test_battery_regression_recovers_r0_and_ocv(machine: dict[str, Any]) -> None:
@@ -104,11 +114,13 @@ def test_stage1_with_the_battery_reports_rs_as_the_motors_own(machine: dict[str,
 
 def test_stage_j_recovers_the_engine_inertia(machine: dict[str, Any]) -> None:
     base, truth, exps = machine["base"], machine["truth"], machine["exps"]
-    res = Fitter(base, workers=2).fit_stage(STAGE["J"], [exps["4"]], {}, truth, ["starter.inertia_kgm2"])
+    nuisance = ["starter.inertia_kgm2", "friction.afr2_Nm_s_per_rad", "friction.kfr0_Nm_per_Pa"]  # stage 1 leaves these undetermined
+    res = Fitter(base, workers=2).fit_stage(STAGE["J"], [exps["4"]], {}, truth, nuisance)
     got = {e.key: e for e in res.estimates}
     je = got["engine.engine_inertia_kgm2"]
     assert je.identifiable and abs(je.value / je.true - 1) < 0.05, (je.value, je.true)
     assert abs(je.default / je.true - 1) > 0.2
+    assert set(je.sensitivity) >= {"friction.afr2_Nm_s_per_rad", "friction.kfr0_Nm_per_Pa"}
     for e in got.values():
         if e.identifiable:
             assert abs(e.value / e.true - 1) < 0.05, (e.key, e.value, e.true)

@@ -6,9 +6,9 @@ noise seeds, config/true_machine.toml over config/plant.toml):
 * every estimate the identification reports as identifiable is within 5 % of
   the true machine's value, and the ones the true machine really changes
   (RS, kS, afr1) are among them;
-* the diffusion burn duration, which case 3-1 trades against the crank
-  inertia (J_E is not determined, see report.md), is not reported as
-  identified (lumped, or not resolved);
+* the engine inertia J_E (case 4, stage J) is identified within 5 %, and the
+  diffusion burn duration, which case 3-1 trades against it, is identified
+  within 5 % or not reported identified;
 * the validation fit on runs 3-2 and 3-3 is >= 90 % and the default model's
   is clearly lower;
 * the proposed start, with the controller overlay the identification wrote,
@@ -44,13 +44,13 @@ def identified(tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, Path]:
 
 
 def _estimates(res: Any) -> dict[str, Any]:
-    return {e.key: e for st in res.stages for e in st.estimates}
+    return {e.key: e for st in res.stages for e in st.estimates if not e.local}  # a stage-local refit (stage J's afr1) does not replace the estimate carried on
 
 
 def test_identifiable_parameters_within_5_percent_of_the_true_machine(identified: tuple[Any, Path]) -> None:
     res, _ = identified
     est = _estimates(res)
-    ident = {k: e for k, e in est.items() if e.identifiable}
+    ident = {k: e for k, e in est.items() if e.reported_identified and e.true is not None}
     assert set(CHANGED) <= set(ident), sorted(ident)
     for k, e in ident.items():
         assert abs(e.value / e.true - 1.0) < 0.05, (k, e.value, e.true)
@@ -58,16 +58,18 @@ def test_identifiable_parameters_within_5_percent_of_the_true_machine(identified
         assert abs(est[k].default / est[k].true - 1.0) > 0.05  # the true machine really differs there
 
 
-def test_combustion_duration_is_not_reported_identified(identified: tuple[Any, Path]) -> None:
-    """With J_E not determined, delta-theta_d is lumped (seed 0) or, on other seeds, not resolved at all."""
+def test_combustion_duration_identified_only_within_5_percent(identified: tuple[Any, Path]) -> None:
+    """Case 3-1 trades delta-theta_d against the crank inertia; with J_E from case 4 (stage J) it is
+    either identified within 5 % or reported lumped / not resolved - never identified off the truth."""
     res, out = identified
     key = "combustion.wiebe_duration_diffusion_deg"
     e = _estimates(res).get(key)
-    assert e is None or (not e.identifiable and e.lumped_with)
     report = (out / "report.md").read_text()
-    assert key in report and "lumped" in report
-    if e is not None:
-        assert "effective value, lumped with" in (out / "identified_plant.toml").read_text()
+    assert key in report
+    if e is not None and e.reported_identified:
+        assert abs(e.value / e.true - 1.0) < 0.05, (e.value, e.true)
+    je = _estimates(res)["engine.engine_inertia_kgm2"]
+    assert je.reported_identified and abs(je.value / je.true - 1.0) < 0.05, (je.value, je.true)
 
 
 def test_validation_fit_on_3_2_and_3_3(identified: tuple[Any, Path]) -> None:

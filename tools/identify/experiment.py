@@ -22,7 +22,7 @@ Test cases (docs/MODEL.md section 3, Table 3):
         whose torque is its command (docs/MODEL.md section 2.6), first spun on its own with the
         pinion out (:data:`INERTIA_SPIN_TORQUE_NM` for :data:`INERTIA_SPIN_S`, then coasting to
         rest: its own inertia and drag, from the starter speed on ``PLANT_ELEC``), then meshed at
-        rest and stepped between two known torques (:data:`INERTIA_STEPS_NM`) with the belt off
+        rest and stepped +-:data:`INERTIA_STEP_NM` about a held mean (:class:`BenchScript`) with the belt off
         and no injection: each step changes the crank's acceleration by RG dtau / (J1 + RG^2 JS)
         while friction and the gas torque, functions of speed and angle, do not jump - so the
         steps fix the crank inertia J1 and with it JE (eq. (6)); released, the engine runs down.
@@ -63,20 +63,28 @@ BENCH_KEY_S = 1.0
 BENCH_CRANK_S = 2.5
 # Test-bench script of case 4 (judgement, from the ESS motor's ratings in config/plant.toml
 # [ess_starter]): 1 N m on the free rotor (1e-3 kg m2, 0.2 N m drag) reaches ~3000 rpm in 0.4 s and
-# coasts to rest in ~1.6 s, well inside the 12000 rpm limit; then meshed at rest and stepped
-# run up at 12 N m to ~450 rpm and stepped between 7 and 3 N m (77 / 33 N m at the crank, about
-# the ~55 N m it needs there +-22 N m) every 0.25 s: the crank swings +-30 rpm about ~450 rpm, where
-# the motor is limited neither by its 8 kW nor by the 700 A DC limit (~400 A at 7 N m), so its
-# torque is the command, and the rotor's drag keeps the over-running clutch locked.
+# coasts to rest in ~1.6 s, well inside the 12000 rpm limit; then meshed at rest, run up at
+# 12 N m to ~450 rpm, then stepped +-3 N m every 0.2 s about a mean that a slow PI on
+# the measured speed holds at 480 rpm (BenchScript): the crank swings +-35 rpm, where the motor is
+# limited neither by its 8 kW nor by the 700 A DC limit (~450 A at 6.5 N m), so its torque is the
+# command, and the rotor's drag keeps the over-running clutch locked.  The step length: a viscous
+# friction (afr2) error b rounds each step's speed ramp like an inertia error of ~b t / (4 J), so
+# shorter steps read J less through friction (measured, afr2 +-20 %: J_E +5.5 % at 0.35 s steps);
+# the speed swing, and the signal, shrink with them - 0.2 s keeps the swing 20x the smoothed noise.
 INERTIA_SPIN_TORQUE_NM = 1.0
 INERTIA_SPIN_S = 0.4
 INERTIA_MESH_AT_S = 2.3  # after the key event: the free rotor is at rest again
 INERTIA_STEPS_AT_S = 2.45  # after the key event: the pinion has meshed (30 ms) and settled
 INERTIA_RUNUP_NM = 12.0  # 132 N m at the crank: over the first compressions from rest (8 N m is the smallest peak that restarts every stop, config/plant.toml [ess_starter])
 INERTIA_RUNUP_S = 0.5  # to ~450 rpm, where 5 N m about holds the speed
-INERTIA_STEPS_NM = (6.0, 1.5)
-INERTIA_STEP_S = 0.25
-INERTIA_STEP_PAIRS = 6
+INERTIA_STEP_NM = 3.0  # +-3 N m about the held mean (+-33 N m at the crank)
+INERTIA_MIN_NM = 0.5  # never below: the rotor's 0.2 N m drag and the engine's deceleration keep the clutch locked
+INERTIA_HOLD_RPM = 480.0  # mean crank speed of the steps
+INERTIA_HOLD_START_NM = 3.75  # the PI's start: about what holds 480 rpm on the nominal machine
+INERTIA_HOLD_KP = 0.002  # N m/rpm: 0.07 N m for the +-35 rpm a step swings - 2 % of the step
+INERTIA_HOLD_KI = 0.004  # N m/(rpm s): corrects a 50 rpm mean error by 0.2 N m per second
+INERTIA_STEP_S = 0.2
+INERTIA_STEP_PAIRS = 14
 
 
 @dataclass(frozen=True)
@@ -105,36 +113,60 @@ RUNS: dict[str, RunSpec] = {
     "3-1": RunSpec("3-1", "3", True, True, True, 6.0, 0.90, 25.0, 131),
     "3-2": RunSpec("3-2", "3", True, True, True, 6.0, 0.80, 23.0, 132),
     "3-3": RunSpec("3-3", "3", True, True, True, 6.0, 0.85, 27.0, 133),
-    "4": RunSpec("4", "4", False, False, False, 9.0, 0.90, 25.0, 104, script="inertia"),
+    "4": RunSpec("4", "4", False, False, False, 11.5, 0.90, 25.0, 104, script="inertia"),
 }
 CASES: dict[str, tuple[str, ...]] = {"1": ("1",), "2": ("2",), "3": ("3-1", "3-2", "3-3"), "4": ("4",)}
 
 
+class BenchScript:
+    """The test bench's command source for the open-loop runs: ``signals(t_s, speed_rpm)`` -> ``SUP_ENGINE_CMD`` signals.
+
+    Case 4's torque steps ride on a slow PI on the measured engine speed that
+    holds the mean at :data:`INERTIA_HOLD_RPM` whatever the machine's friction:
+    at a steady mean speed friction and the gas torque are the same on both
+    sides of every step, and the viscous friction does not trade with the
+    inertia through a drifting speed.  The commanded torque - what the
+    identification replays - is in the trace either way.
+    """
+
+    def __init__(self, spec: RunSpec, dt_s: float) -> None:
+        if spec.script not in ("crank", "inertia"):
+            raise ValueError(f"unknown bench script {spec.script!r}")
+        self.spec = spec
+        self.dt = dt_s
+        self.mean_Nm = INERTIA_HOLD_START_NM
+
+    def signals(self, t_s: float, speed_rpm: float) -> dict[str, float]:
+        sig = {"SolenoidCmd": 0, "StarterMode": 0, "InjectionEnable": 0, "StarterTorqueCmd": 0.0, "FuelMassCmd": 0.0}
+        tk = t_s - BENCH_KEY_S
+        if self.spec.script == "crank":
+            sig["SolenoidCmd"] = int(0.0 <= tk < BENCH_CRANK_S)
+            return sig
+        if tk < 0.0:
+            return sig
+        sig["StarterMode"] = 1
+        if tk < INERTIA_SPIN_S:
+            sig["StarterTorqueCmd"] = INERTIA_SPIN_TORQUE_NM
+            return sig
+        t_steps = INERTIA_STEPS_AT_S + INERTIA_RUNUP_S
+        t_end = t_steps + 2 * INERTIA_STEP_PAIRS * INERTIA_STEP_S
+        if INERTIA_MESH_AT_S <= tk < t_end:
+            sig["SolenoidCmd"] = 1
+            if tk >= t_steps:
+                e = INERTIA_HOLD_RPM - speed_rpm
+                self.mean_Nm += INERTIA_HOLD_KI * e * self.dt
+                i = int((tk - t_steps) // INERTIA_STEP_S) % 2
+                dither = INERTIA_STEP_NM if i == 0 else -INERTIA_STEP_NM
+                tq = self.mean_Nm + INERTIA_HOLD_KP * e + dither
+                sig["StarterTorqueCmd"] = round(min(max(tq, INERTIA_MIN_NM), INERTIA_RUNUP_NM), 2)
+            elif tk >= INERTIA_STEPS_AT_S:
+                sig["StarterTorqueCmd"] = INERTIA_RUNUP_NM
+        return sig
+
+
 def bench_signals(spec: RunSpec, t_s: float) -> dict[str, float]:
-    """``SUP_ENGINE_CMD`` signals of the test bench's script at time ``t_s`` (open-loop runs)."""
-    sig = {"SolenoidCmd": 0, "StarterMode": 0, "InjectionEnable": 0, "StarterTorqueCmd": 0.0, "FuelMassCmd": 0.0}
-    tk = t_s - BENCH_KEY_S
-    if spec.script == "crank":
-        sig["SolenoidCmd"] = int(0.0 <= tk < BENCH_CRANK_S)
-        return sig
-    if spec.script != "inertia":
-        raise ValueError(f"unknown bench script {spec.script!r}")
-    if tk < 0.0:
-        return sig
-    sig["StarterMode"] = 1
-    if tk < INERTIA_SPIN_S:
-        sig["StarterTorqueCmd"] = INERTIA_SPIN_TORQUE_NM
-        return sig
-    t_steps = INERTIA_STEPS_AT_S + INERTIA_RUNUP_S
-    t_end = t_steps + 2 * INERTIA_STEP_PAIRS * INERTIA_STEP_S
-    if INERTIA_MESH_AT_S <= tk < t_end:
-        sig["SolenoidCmd"] = 1
-        if tk >= t_steps:
-            i = int((tk - t_steps) // INERTIA_STEP_S) % 2
-            sig["StarterTorqueCmd"] = INERTIA_STEPS_NM[i]
-        elif tk >= INERTIA_STEPS_AT_S:
-            sig["StarterTorqueCmd"] = INERTIA_RUNUP_NM
-    return sig
+    """The bench script's signals at ``t_s`` with the engine speed held at :data:`INERTIA_HOLD_RPM` (a stateless view, for inspection)."""
+    return BenchScript(spec, 0.002).signals(t_s, INERTIA_HOLD_RPM)
 
 
 def true_machine_params(machine: tuple[str | Path, ...] | None = None) -> PlantParams:
@@ -183,17 +215,19 @@ class _TestRig:
 
 
 def _bench_run(pn: PlantNode, codec: MessageCodec, spec: RunSpec, writer: can.Listener) -> int:
-    """Open-loop bench runs (:func:`bench_signals`): cases 1-2 (solenoid on at the key event for
+    """Open-loop bench runs (:class:`BenchScript`): cases 1-2 (solenoid on at the key event for
     BENCH_CRANK_S, battery-fed starter) and case 4 (the ESS motor's script); no injection."""
     tx = Transmitter(codec, "SUPERVISOR")
     n_steps = int(round(spec.duration_s / pn.dt))
     frames = 0
+    script = BenchScript(spec, pn.dt)
     for _ in range(n_steps):
         for f in pn.step():
             writer.on_message_received(f)
             frames += 1
         t = pn.t_s
-        cmd = tx.frame("SUP_ENGINE_CMD", {**bench_signals(spec, t), "StepEcho": pn.step_k & 0xFFFF}, t)
+        speed = pn.last_readings.engine_speed_rpm if pn.last_readings is not None else 0.0  # the bench reads the speed sensor
+        cmd = tx.frame("SUP_ENGINE_CMD", {**script.signals(t, speed), "StepEcho": pn.step_k & 0xFFFF}, t)
         writer.on_message_received(cmd)
         frames += 1
         pn.on_frame(cmd)

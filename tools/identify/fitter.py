@@ -146,11 +146,15 @@ class Fitter:
             return None
         return ProcessPoolExecutor(self.workers, initializer=init_worker, initargs=(self.base, list(exps), stage, list(specs), fixed, rp))
 
-    def _jacobian_at(self, pool: ProcessPoolExecutor | None, x0: np.ndarray, x: np.ndarray, f0: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    def _jacobian_at(
+        self, pool: ProcessPoolExecutor | None, x0: np.ndarray, x: np.ndarray, f0: np.ndarray | None, steps: Sequence[float | None] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         pts = [x] if f0 is None else []
         hs = []
         for i in range(x.size):
             h = self.settings.solver.diff_step_frac
+            if steps is not None and steps[i] is not None:
+                h = float(steps[i])  # type: ignore[arg-type]
             xi = x.copy()
             xi[i] += h
             hs.append(h)
@@ -195,7 +199,7 @@ class Fitter:
         try:
             x0 = np.array([get_value(base_vals, s.key) for s in specs])
             x = np.ones(len(specs))
-            J, f0 = self._jacobian_at(pool, x0, x, None)
+            J, f0 = self._jacobian_at(pool, x0, x, None, [s.diff_step for s in specs])
             cost_initial = 0.5 * float(f0 @ f0)
             keep = screen(J, [s.label for s in specs], fixed_reason, [s.key for s in specs], self.settings.screening.max_abs_correlation if stage.screen else 1.0)
         finally:
@@ -226,7 +230,8 @@ class Fitter:
                 if k in identified and k not in own and k not in nuisance:
                     nuisance[k] = max_res
             self._sensitivity(stage, exps, specs, fixed, est, nuisance)
-            lumped = [e for e in est if not e.identifiable]
+            # a local estimate (Stage.carries) only absorbs its share of the runs: lumped or not, it stays in the fit
+            lumped = [e for e in est if not e.identifiable and (stage.carries is None or e.key in stage.carries)]
             if lumped and not keep_lumped:
                 # not carried into the next stage: a lumped value there biases what that stage
                 # estimates (measured: J_E +28 % from case 1 on one noise seed took the 3-2 / 3-3
@@ -242,8 +247,9 @@ class Fitter:
                 est, C = [], np.zeros((0, 0))
                 if specs:
                     est, C, cost, nfev = self._solve_pooled(exps, stage, specs, fixed)
-                    for e in est:  # from the first pass (the refit is not repeated for the smaller set)
-                        e.sensitivity = sens[e.key]
+                    for e in est:  # from the first pass, and the keys just fixed moved as well: what they
+                        e.sensitivity = dict(sens[e.key])  # leave to the others is tested like any nuisance
+                    self._sensitivity(stage, exps, specs, fixed, est, {e.key: self.settings.lumping.nuisance_spread_frac for e in lumped})
         if stage.carries is not None:
             for e in est:
                 e.local = e.key not in stage.carries
@@ -302,6 +308,7 @@ class Fitter:
         max_res = self.settings.resolution.max_resolution_frac
         base_vals = with_values(self.base, fixed)
         x0 = np.array([get_value(base_vals, s.key) for s in specs])
+        steps = [s.diff_step for s in specs]
         lo = np.array([s.lo for s in specs])
         hi = np.array([s.hi for s in specs])
         for i, s in enumerate(specs):  # stay inside the parameter's configured range
@@ -309,7 +316,7 @@ class Fitter:
             if plo is not None:
                 lo[i] = max(lo[i], plo / x0[i] * (1 + 1e-9))
             if phi is not None:
-                hi[i] = min(hi[i], phi / x0[i] * (1 - 1e-9) - diff_step)
+                hi[i] = min(hi[i], phi / x0[i] * (1 - 1e-9) - (s.diff_step or diff_step))
         cache: dict[bytes, np.ndarray] = {}
         # budget: iterations (each: one residual and one Jacobian)
 
@@ -328,7 +335,7 @@ class Fitter:
         def jac(x: np.ndarray) -> np.ndarray:
             cache_iters.append(1)
             f0 = cache.get(x.tobytes())
-            J, f = self._jacobian_at(pool, x0, x, f0)
+            J, f = self._jacobian_at(pool, x0, x, f0, steps)
             cache[x.tobytes()] = f
             if self.progress:
                 self.progress(stage.name, len(cache_iters), budget)
@@ -339,7 +346,7 @@ class Fitter:
             est = [Estimate(s.key, s.label, float(x0[i]), float(x0[i] * res.x[i]), math.nan, math.nan, max_res) for i, s in enumerate(specs)]
             return est, np.zeros((len(specs), len(specs))), 0.5 * float(res.fun @ res.fun), int(res.nfev)
         # standard errors from the Jacobian at the solution
-        J, f = self._jacobian_at(pool, x0, res.x, cache.get(res.x.tobytes()))
+        J, f = self._jacobian_at(pool, x0, res.x, cache.get(res.x.tobytes()), steps)
         m, p = J.shape
         s2 = float(f @ f) / max(m - p, 1)
         try:

@@ -25,7 +25,7 @@ from plant_sim.plant import InitialConditions, Plant, PlantInputs
 from tools.identify.data import Experiment
 from tools.identify.params import ResidualParams
 
-__all__ = ["get_value", "param_range", "with_values", "model_params", "SimOut", "simulate", "nrmse_fit", "smooth", "speed_window", "mesh_step", "free_rotor_window", "steps_window"]
+__all__ = ["get_value", "param_range", "with_values", "model_params", "SimOut", "simulate", "nrmse_fit", "smooth", "speed_window", "mesh_step", "free_rotor_window", "steps_window", "interval_mean_speed"]
 
 
 def get_value(p: PlantParams, key: str) -> float:
@@ -151,6 +151,26 @@ def steps_window(exp: Experiment, edge_s: float) -> np.ndarray:
     rel = next((k for k in range(k_step, exp.n_steps) if cmds[k] is not None and not cmds[k].solenoid), exp.n_steps)  # type: ignore[union-attr]
     e = int(round(edge_s / exp.dt_s))
     return (exp.speed_step >= k_step + e) & (exp.speed_step < rel - e)
+
+
+def interval_mean_speed(speed_rpm: np.ndarray, step: np.ndarray, dt_s: float, interval_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mean speed over each ``interval_deg`` of crank angle, the angle integrated from the speed samples.
+
+    Returns ``(t_s, mean_rpm)``: the time each interval ends and its mean speed.
+    A firing interval (180 deg) holds one whole compression-expansion ripple, so
+    its mean has none, whatever the speed (a moving average over a fixed time
+    does not: it leaks a ripple whose phase moves with every parameter).
+    """
+    t = step * dt_s
+    theta = np.concatenate([[0.0], np.cumsum(0.5 * (speed_rpm[1:] + speed_rpm[:-1]) * np.diff(t) * 6.0)])  # deg
+    n = int(theta[-1] // interval_deg)
+    if n < 2:
+        return np.zeros(0), np.zeros(0)
+    edges = np.arange(1, n + 1) * interval_deg
+    # theta is non-decreasing while the engine turns forward; rock-back makes it non-monotonic only at rest
+    tk = np.interp(edges, np.maximum.accumulate(theta), t)
+    dur = np.diff(np.concatenate([[np.interp(0.0, theta, t)], tk]))
+    return tk, interval_deg / np.maximum(dur, 1e-9) / 6.0
 
 
 def speed_window(exp: Experiment, from_injection: bool, rp: ResidualParams, rundown: bool = True) -> np.ndarray:

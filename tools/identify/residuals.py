@@ -23,7 +23,7 @@ import numpy as np
 
 from plant_sim.params import PlantParams
 from tools.identify.data import Experiment
-from tools.identify.model import free_rotor_window, simulate, smooth, speed_window, steps_window, with_values
+from tools.identify.model import free_rotor_window, interval_mean_speed, simulate, smooth, speed_window, steps_window, with_values
 from tools.identify.params import ResidualParams
 from tools.identify.stages import ParamSpec, Stage
 
@@ -62,7 +62,19 @@ def residual(x: np.ndarray, x0: np.ndarray) -> np.ndarray:
     for exp in _W["experiments"]:
         out = simulate(p, exp)
         ns = int(round(rp.smooth_window_s / exp.dt_s))
-        if stage.highpass_s > 0.0:
+        if stage.steps_only:
+            # the mean speed of each firing interval, compared interval by interval (at the same crank
+            # angle), over the intervals that end within the torque steps
+            fi = base.engine.firing_interval_deg
+            tm, y = interval_mean_speed(exp.speed_rpm, exp.speed_step, exp.dt_s, fi)
+            _, ym = interval_mean_speed(out.speed_rpm, exp.speed_step, exp.dt_s, fi)
+            ks = exp.speed_step[steps_window(exp, 0.0)]
+            sel = (tm >= ks[0] * exp.dt_s) & (tm <= ks[-1] * exp.dt_s) if ks.size else np.zeros(tm.size, dtype=bool)
+            if ym.size < y.size:  # the model turned fewer intervals: the missing ones count as its last speed
+                ym = np.concatenate([ym, np.full(y.size - ym.size, ym[-1] if ym.size else 0.0)])
+            y = y[sel]
+            ym = ym[: sel.size][sel]
+        elif stage.highpass_s > 0.0:
             m = steps_window(exp, stage.highpass_s / 2)
             nh = int(round(stage.highpass_s / exp.dt_s))
             y = (smooth(exp.speed_rpm, ns) - smooth(exp.speed_rpm, nh))[m]

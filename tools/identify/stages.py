@@ -23,6 +23,11 @@ class ParamSpec:
     tied: tuple[str, ...] = ()  # set to the same value (e.g. k_tau = kS for an SI DC motor)
     lo: float = 0.5  # bounds as factors of the starting value
     hi: float = 2.0
+    # forward-difference step in x = p/p0 (default [solver] diff_step_frac): larger for a parameter
+    # that is a small part of what the outputs see (J_E is 6 % of the crank's J1: a 1 % step moves the
+    # speed by less than its tooth-edge timing granularity, and the fit stalled 3 % short of the truth
+    # on a noise-free trace)
+    diff_step: float | None = None
     model_key: bool = True  # False: a reported quantity that is no key of PlantParams (the battery's OCV at the test's SoC)
 
 
@@ -48,6 +53,7 @@ class Stage:
     # (one period of case 4's torque steps), over the steps only: what the steps do, without the
     # slow run-up and drift that friction and inertia share
     highpass_s: float = 0.0
+    steps_only: bool = False  # fit the engine speed over case 4's torque steps only (not the run-up from rest)
     # the keys this stage determines for the later stages (default: all its candidates); the others
     # are fitted only so that they do not bias these, and keep the earlier stages' values and standing
     carries: tuple[str, ...] | None = None
@@ -101,28 +107,28 @@ STAGES: tuple[Stage, ...] = (
         "J",
         ("4",),
         (
-            ParamSpec("engine.engine_inertia_kgm2", "JE"),
+            ParamSpec("engine.engine_inertia_kgm2", "JE", diff_step=0.1),
             ParamSpec("ess_starter.inertia_kgm2", "JS (ESS motor)"),
             ParamSpec("ess_starter.friction_Nm", "ESS motor drag"),
             ParamSpec("friction.afr1_Nm", "afr1"),
             ParamSpec("friction.afr2_Nm_s_per_rad", "afr2"),
-            ParamSpec("friction.kfr0_Nm_per_Pa", "kfr0"),
         ),
         use_current=False,
         from_injection=False,
-        description="case 4: crank inertia from ESS motor torque steps at known torque (the free rotor's spin first: its own inertia and drag), Coulomb friction re-fitted; up to the release",
+        description="case 4: crank inertia from ESS motor torque steps at known torque (the free rotor's spin first: its own inertia and drag), friction re-fitted locally; up to the release",
         structural=(
             ("engine.flywheel_*, belt.crank_pulley_inertia_kgm2, load.inertia_kgm2", "on the crank with JE: the steps fix J1 = JE + JF + J12 + pumps; JE is J1 less the Table 1 / geometry values of the others"),
             ("ess_starter.torque_time_constant_s", "5 ms current loop: shifts each 0.25 s step by 2 %, not its slope; kept at its default"),
-            ("friction.afr2_Nm_s_per_rad, friction.kfr0_Nm_per_Pa", "the steps swing the crank by +-30 rpm about 480 rpm: no speed or load range to separate them from afr1; stage 1's values (the lumping test moves them)"),
+            ("friction.kfr0_Nm_per_Pa", "the steps swing the crank by +-35 rpm about a held 480 rpm: no load range to separate it from afr1; stage 1's value (the lumping test moves it)"),
         ),
         use_starter_speed=True,
         # the free rotor's inertia and drag are strongly correlated at the starting point by design (one
         # spin-up, one coast: two slopes for two unknowns); the resolution and lumping tests decide
         screen=False,
         rundown=False,
-        # friction is re-fitted only to absorb its share of the steps; stage 1 keeps it (over 450-520 rpm
-        # afr2 and kfr0 are not separable from afr1, and a local value carried on biased stage 3)
+        steps_only=True,
+        # afr1 and afr2 are re-fitted only to absorb the friction's share of the steps (with afr2 held
+        # at its default, +-20 % of it moved J_E by 5.6 %); stage 1's values are kept
         carries=("engine.engine_inertia_kgm2", "ess_starter.inertia_kgm2", "ess_starter.friction_Nm"),
     ),
     Stage(
