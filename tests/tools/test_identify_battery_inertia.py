@@ -9,7 +9,8 @@ and whose engine inertia J_E is -20 % (with the starter's RS -10 % and kS +4 %):
   the fit folded the battery's +30 % into RS: +8.7-9.5 %, reported identified);
 * stage J (case 4: the ESS motor spun free, then stepped at known torque about
   a held speed) recovers J_E within 5 % (J_E is 6 % of the crank's J1: 0.3 %
-  of J1) and reports it identified although afr2 and kfr0 are moved by +-20 %.
+  of J1) and reports it identified with kfr0 moved by +-20 % (afr1 and afr2
+  are refitted there, locally: not carried to later stages).
 
 The whole identification on three machines is tests/tools/test_identify_machines.py (slow).
 """
@@ -108,7 +109,7 @@ def test_stage1_with_the_battery_reports_rs_as_the_motors_own(machine: dict[str,
     assert rs.identifiable and abs(rs.value / rs.true - 1) < 0.05, (rs.value, rs.true)
     assert "battery.internal_resistance_ohm" in rs.sensitivity  # the lumping test moved the battery too
     for e in got.values():
-        if e.identifiable:
+        if e.reported_identified:
             assert abs(e.value / e.true - 1) < 0.05, (e.key, e.value, e.true)
 
 
@@ -120,7 +121,8 @@ def test_stage_j_recovers_the_engine_inertia(machine: dict[str, Any]) -> None:
     je = got["engine.engine_inertia_kgm2"]
     assert je.identifiable and abs(je.value / je.true - 1) < 0.05, (je.value, je.true)
     assert abs(je.default / je.true - 1) > 0.2
-    assert set(je.sensitivity) >= {"friction.afr2_Nm_s_per_rad", "friction.kfr0_Nm_per_Pa"}
+    assert "friction.kfr0_Nm_per_Pa" in je.sensitivity  # moved +-20 % by the lumping test
+    assert got["friction.afr2_Nm_s_per_rad"].local and "friction.afr2_Nm_s_per_rad" not in res.values()  # refitted here, not carried
     for e in got.values():
-        if e.identifiable:
+        if e.reported_identified:
             assert abs(e.value / e.true - 1) < 0.05, (e.key, e.value, e.true)

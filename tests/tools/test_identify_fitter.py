@@ -15,7 +15,8 @@ def test_stage1_recovers_starter_and_coulomb_friction(case1: Path) -> None:
     base = load_plant_params()
     truth = true_machine_params()
     exp = load_experiment(case1, RUNS["1"], base)
-    res = Fitter(base, workers=2).fit_stage(STAGES[0], [exp], {}, truth)
+    stage1 = next(s for s in STAGES if s.name == "1")
+    res = Fitter(base, workers=2).fit_stage(stage1, [exp], {}, truth)
     got = {e.key: e for e in res.estimates}
     for key in ("starter.armature_resistance_ohm", "starter.emf_constant_V_s_per_rad", "friction.afr1_Nm"):
         e = got[key]

@@ -1,4 +1,4 @@
-"""The whole three-stage identification (``ess identify``) on freshly recorded true-machine traces, timed."""
+"""The whole identification (stages B, 1, J, 2, 3) (``ess identify``) on freshly recorded true-machine traces, timed."""
 
 from __future__ import annotations
 

@@ -232,6 +232,15 @@ class Fitter:
             self._sensitivity(stage, exps, specs, fixed, est, nuisance)
             # a local estimate (Stage.carries) only absorbs its share of the runs: lumped or not, it stays in the fit
             lumped = [e for e in est if not e.identifiable and (stage.carries is None or e.key in stage.carries)]
+            if lumped and keep_lumped:
+                # kept in the fit (the model needs their effective values), a lumped estimate is not
+                # determined either: its prior spread is a nuisance of the others like any fixed key's
+                # (measured: cg reported identified at +15.7 % beside a lumped md at +17.7 %)
+                rest = [s for s in specs if s.key not in {e.key for e in lumped}]
+                rest_est = [e for e in est if e.key not in {x.key for x in lumped}]
+                if rest:
+                    with_lumped = {**fixed, **values_of([s for s in specs if s.key in {e.key for e in lumped}], np.ones(len(lumped)), np.array([e.value for e in lumped]))}
+                    self._sensitivity(stage, exps, rest, with_lumped, rest_est, {e.key: self.settings.lumping.nuisance_spread_frac for e in lumped})
             if lumped and not keep_lumped:
                 # not carried into the next stage: a lumped value there biases what that stage
                 # estimates (measured: J_E +28 % from case 1 on one noise seed took the 3-2 / 3-3
