@@ -61,6 +61,7 @@ class Estimate:
     true: float | None = None
     # largest relative shift of this estimate when a not-determined parameter (key) is moved by +-nuisance_spread_frac
     sensitivity: dict[str, float] = field(default_factory=dict)
+    local: bool = False  # fitted only to absorb its share of this stage's runs; not carried to later stages (Stage.carries)
 
     @property
     def relative_se(self) -> float:
@@ -75,6 +76,11 @@ class Estimate:
     def identifiable(self) -> bool:
         """Determined by the data to :attr:`max_resolution` on its own (not only as a combination with a fixed parameter)."""
         return self.resolution <= self.max_resolution and not self.lumped_with
+
+    @property
+    def reported_identified(self) -> bool:
+        """Reported as an identified value of the machine: identifiable and carried on."""
+        return self.identifiable and not self.local
 
 
 @dataclass
@@ -93,6 +99,8 @@ class StageResult:
     def values(self) -> dict[str, float]:
         out: dict[str, float] = {}
         for e, s in zip(self.estimates, self._specs()):
+            if not s.model_key or e.local:
+                continue
             out[e.key] = e.value
             for t in s.tied:
                 out[t] = e.value
@@ -138,11 +146,15 @@ class Fitter:
             return None
         return ProcessPoolExecutor(self.workers, initializer=init_worker, initargs=(self.base, list(exps), stage, list(specs), fixed, rp))
 
-    def _jacobian_at(self, pool: ProcessPoolExecutor | None, x0: np.ndarray, x: np.ndarray, f0: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    def _jacobian_at(
+        self, pool: ProcessPoolExecutor | None, x0: np.ndarray, x: np.ndarray, f0: np.ndarray | None, steps: Sequence[float | None] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         pts = [x] if f0 is None else []
         hs = []
         for i in range(x.size):
             h = self.settings.solver.diff_step_frac
+            if steps is not None and steps[i] is not None:
+                h = float(steps[i])  # type: ignore[arg-type]
             xi = x.copy()
             xi[i] += h
             hs.append(h)
@@ -162,12 +174,18 @@ class Fitter:
         truth: PlantParams | None = None,
         undetermined: Sequence[str] = (),
         keep_lumped: bool = True,
+        identified: Sequence[str] = (),
     ) -> StageResult:
         """Screen, fit, check the standard errors, refit without the ill-determined; see the module docstring.
 
         ``undetermined``: keys earlier stages fixed at their defaults because
         the data did not determine them; with this stage's own such keys they
-        are the nuisance parameters of :meth:`_sensitivity`.  ``keep_lumped``
+        are the nuisance parameters of :meth:`_sensitivity`, moved by their
+        prior uncertainty ``[lumping] nuisance_spread_frac``; ``identified``:
+        keys earlier stages identified - those of them in ``stage.depends``
+        are moved by their identification tolerance ``[resolution]
+        max_resolution_frac`` (an identified value is trusted that far, no
+        further).  ``keep_lumped``
         False: a lumped estimate is fixed at its default and the stage refitted
         (for every stage but the last, whose effective values bias nothing).
         """
@@ -181,9 +199,9 @@ class Fitter:
         try:
             x0 = np.array([get_value(base_vals, s.key) for s in specs])
             x = np.ones(len(specs))
-            J, f0 = self._jacobian_at(pool, x0, x, None)
+            J, f0 = self._jacobian_at(pool, x0, x, None, [s.diff_step for s in specs])
             cost_initial = 0.5 * float(f0 @ f0)
-            keep = screen(J, [s.label for s in specs], fixed_reason, [s.key for s in specs], self.settings.screening.max_abs_correlation)
+            keep = screen(J, [s.label for s in specs], fixed_reason, [s.key for s in specs], self.settings.screening.max_abs_correlation if stage.screen else 1.0)
         finally:
             if pool is not None:
                 pool.shutdown()
@@ -206,9 +224,23 @@ class Fitter:
                 est, C = [], np.zeros((0, 0))
                 break
         if est:
-            nuisance = [k for k in list(undetermined) + list(fixed_reason) if k not in {e.key for e in est}]
+            own = {e.key for e in est}
+            nuisance = {k: self.settings.lumping.nuisance_spread_frac for k in list(undetermined) + list(fixed_reason) if k not in own}
+            for k in stage.depends:
+                if k in identified and k not in own and k not in nuisance:
+                    nuisance[k] = max_res
             self._sensitivity(stage, exps, specs, fixed, est, nuisance)
-            lumped = [e for e in est if not e.identifiable]
+            # a local estimate (Stage.carries) only absorbs its share of the runs: lumped or not, it stays in the fit
+            lumped = [e for e in est if not e.identifiable and (stage.carries is None or e.key in stage.carries)]
+            if lumped and keep_lumped:
+                # kept in the fit (the model needs their effective values), a lumped estimate is not
+                # determined either: its prior spread is a nuisance of the others like any fixed key's
+                # (measured: cg reported identified at +15.7 % beside a lumped md at +17.7 %)
+                rest = [s for s in specs if s.key not in {e.key for e in lumped}]
+                rest_est = [e for e in est if e.key not in {x.key for x in lumped}]
+                if rest:
+                    with_lumped = {**fixed, **values_of([s for s in specs if s.key in {e.key for e in lumped}], np.ones(len(lumped)), np.array([e.value for e in lumped]))}
+                    self._sensitivity(stage, exps, rest, with_lumped, rest_est, {e.key: self.settings.lumping.nuisance_spread_frac for e in lumped})
             if lumped and not keep_lumped:
                 # not carried into the next stage: a lumped value there biases what that stage
                 # estimates (measured: J_E +28 % from case 1 on one noise seed took the 3-2 / 3-3
@@ -224,15 +256,19 @@ class Fitter:
                 est, C = [], np.zeros((0, 0))
                 if specs:
                     est, C, cost, nfev = self._solve_pooled(exps, stage, specs, fixed)
-                    for e in est:  # from the first pass (the refit is not repeated for the smaller set)
-                        e.sensitivity = sens[e.key]
+                    for e in est:  # from the first pass, and the keys just fixed moved as well: what they
+                        e.sensitivity = dict(sens[e.key])  # leave to the others is tested like any nuisance
+                    self._sensitivity(stage, exps, specs, fixed, est, {e.key: self.settings.lumping.nuisance_spread_frac for e in lumped})
+        if stage.carries is not None:
+            for e in est:
+                e.local = e.key not in stage.carries
         if truth is not None:
             for e in est:
                 e.true = get_value(truth, e.key)
         return StageResult(stage, est, C, fixed_reason, cost_initial, cost, nfev, self.evaluations - ev0, time.perf_counter() - t0, screening)
 
-    def _sensitivity(self, stage: Stage, exps: Sequence[Experiment], specs: list[ParamSpec], fixed: dict[str, float], est: list[Estimate], nuisance: Sequence[str]) -> None:
-        """Refit with each nuisance parameter moved by +-nuisance_spread_frac; store every estimate's largest relative shift.
+    def _sensitivity(self, stage: Stage, exps: Sequence[Experiment], specs: list[ParamSpec], fixed: dict[str, float], est: list[Estimate], nuisance: dict[str, float]) -> None:
+        """Refit with each nuisance parameter moved by +- its spread (``nuisance``: key -> fraction); store every estimate's largest relative shift.
 
         The Jacobian correlations are local (1 % steps on a cost that is rough
         on that scale) and missed the trade-off that matters here: on case 3-1
@@ -244,11 +280,11 @@ class Fitter:
         lump = self.settings.lumping
         sol = {**fixed, **values_of(specs, np.ones(len(est)), np.array([e.value for e in est]))}
         base_vals = with_values(self.base, sol)
-        for key in nuisance:
+        for key, spread in nuisance.items():
             v0 = get_value(base_vals, key)
             lo, hi = param_range(key)
             for sign in (1.0, -1.0):
-                v = v0 * (1.0 + sign * lump.nuisance_spread_frac)
+                v = v0 * (1.0 + sign * spread)
                 if (hi is not None and v > hi) or (lo is not None and v < lo):
                     continue
                 moved = dict(sol)
@@ -281,6 +317,7 @@ class Fitter:
         max_res = self.settings.resolution.max_resolution_frac
         base_vals = with_values(self.base, fixed)
         x0 = np.array([get_value(base_vals, s.key) for s in specs])
+        steps = [s.diff_step for s in specs]
         lo = np.array([s.lo for s in specs])
         hi = np.array([s.hi for s in specs])
         for i, s in enumerate(specs):  # stay inside the parameter's configured range
@@ -288,7 +325,7 @@ class Fitter:
             if plo is not None:
                 lo[i] = max(lo[i], plo / x0[i] * (1 + 1e-9))
             if phi is not None:
-                hi[i] = min(hi[i], phi / x0[i] * (1 - 1e-9) - diff_step)
+                hi[i] = min(hi[i], phi / x0[i] * (1 - 1e-9) - (s.diff_step or diff_step))
         cache: dict[bytes, np.ndarray] = {}
         # budget: iterations (each: one residual and one Jacobian)
 
@@ -307,7 +344,7 @@ class Fitter:
         def jac(x: np.ndarray) -> np.ndarray:
             cache_iters.append(1)
             f0 = cache.get(x.tobytes())
-            J, f = self._jacobian_at(pool, x0, x, f0)
+            J, f = self._jacobian_at(pool, x0, x, f0, steps)
             cache[x.tobytes()] = f
             if self.progress:
                 self.progress(stage.name, len(cache_iters), budget)
@@ -318,7 +355,7 @@ class Fitter:
             est = [Estimate(s.key, s.label, float(x0[i]), float(x0[i] * res.x[i]), math.nan, math.nan, max_res) for i, s in enumerate(specs)]
             return est, np.zeros((len(specs), len(specs))), 0.5 * float(res.fun @ res.fun), int(res.nfev)
         # standard errors from the Jacobian at the solution
-        J, f = self._jacobian_at(pool, x0, res.x, cache.get(res.x.tobytes()))
+        J, f = self._jacobian_at(pool, x0, res.x, cache.get(res.x.tobytes()), steps)
         m, p = J.shape
         s2 = float(f @ f) / max(m - p, 1)
         try:
