@@ -44,10 +44,14 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
+
+# filterpy's KalmanFilter without `import filterpy`'s ~1 s of scipy (supervisor/filterpy_light.py)
+from supervisor.filterpy_light import kalman_filter_class
 
 from ess import frozen
 from supervisor.params import BatteryModel, CrankKalmanSettings, SocEstimatorSettings
+
+KalmanFilter = kalman_filter_class()
 
 __all__ = ["CrankEstimate", "CrankKalman", "SocEstimate", "SocEstimator", "ocv_V", "soc_from_ocv", "docv_dsoc_V"]
 
