@@ -476,6 +476,8 @@ def _respawning(args: argparse.Namespace) -> int:
     own restart and start limits take over."""
     import signal
 
+    age = _exec_age_s()  # the first worker's start-up figure counts from this process's exec
+    t_exec = None if age is None else time.clock_gettime(time.CLOCK_BOOTTIME) - age
     params = load_supervisor_loop_params(paths.config_file("process"), *args.process_config)
     spawned: list[float] = []
     child = 0
@@ -497,7 +499,7 @@ def _respawning(args: argparse.Namespace) -> int:
             log.error("warm restart: %d workers died within %.0f s; giving up (exit 1)", len(spawned) - 1, params.warm_restart_window_s)
             return 1
         spawned.append(now)
-        t_fork = time.clock_gettime(time.CLOCK_BOOTTIME)
+        t_fork = time.clock_gettime(time.CLOCK_BOOTTIME) if generation or t_exec is None else t_exec
         child = os.fork()
         if child == 0:  # the worker
             rc = 1

@@ -9,20 +9,47 @@ import signal
 import subprocess
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 from tools.process_pair import NetNamespace, module_argv
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+UNIT = Path(__file__).resolve().parents[2] / "deploy" / "ess-supervisor.service"
+
+
+def unit_setting(key: str) -> str:
+    """The value of ``key=`` in deploy/ess-supervisor.service."""
+    m = re.search(rf"^{key}=(.*)$", UNIT.read_text(), re.M)
+    if m is None:
+        raise KeyError(f"{key}= not in {UNIT}")
+    return m.group(1).strip()
+
+
+def unit_restart_s() -> float:
+    """RestartSec= of the unit in seconds."""
+    v = unit_setting("RestartSec")
+    return float(v[:-2]) / 1e3 if v.endswith("ms") else float(v.rstrip("s"))
+
+
+def unit_scheduling() -> list[str]:
+    """The unit's Nice= and CPUScheduling*= as a command prefix (``nice -n N chrt -f P``): the
+    priority systemd gives the supervisor from its exec on."""
+    out = ["nice", "-n", unit_setting("Nice")]
+    if unit_setting("CPUSchedulingPolicy") == "fifo":
+        out += ["chrt", "-f", unit_setting("CPUSchedulingPriority")]
+    return out
 
 
 class Proc:
     """A process in ``ns`` whose output lines are collected as they come (a reader thread)."""
 
-    def __init__(self, ns: NetNamespace, module: str, *args: str, out: Path | None = None, log_level: str = "INFO") -> None:
+    def __init__(self, ns: NetNamespace, module: str, *args: str, out: Path | None = None, log_level: str = "INFO", prefix: Sequence[str] = ()) -> None:
         flag = "--out" if module == "plant_sim.process" else "--summary"
         extra = [flag, str(out)] if out is not None else []
+        # prefix: e.g. unit_scheduling() - the unit's priority from the exec on (nice and chrt exec the program)
         self.p = ns.popen(
+            list(prefix) +
             module_argv(module, "--log-level", log_level, *args, *extra),
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,

@@ -8,7 +8,10 @@ keeps its protection state in a temporary ``--state-dir``.
 * killed (SIGKILL, the whole process) while the ESS has the engine stopped, restarted cold: the
   operator's joystick restarts the engine as an ESS restart (no key cycle);
 * killed in LOCKOUT, restarted cold: still locked out, no crank;
-* a crash loop (the worker killed at every crank): the cranks never exceed the attempt limit.
+* a crash loop (the worker killed at every crank): the cranks never exceed the attempt limit;
+* the main process killed at idle, systemd's plain restart emulated (the rest of the unit
+  stopped, ``RestartSec`` of deploy/ess-supervisor.service, a fresh exec at the unit's priority):
+  commanding within 0.5 s of the kill, the engine caught by re-firing; the delays that still catch it.
 """
 
 from __future__ import annotations
@@ -18,12 +21,13 @@ import os
 import re
 import signal
 import time
+from datetime import datetime
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from gateway_support import Proc
+from gateway_support import Proc, unit_restart_s, unit_scheduling
 from supervisor.codes import EssState
 from tools.process_pair import UDP_ARGS, NetNamespace, netns_unavailable_reason
 
@@ -312,3 +316,90 @@ def test_the_largest_restart_delay_that_still_catches_the_idling_engine(tmp_path
     caught = [d for d, _, state in results if state in ("RUNNING", "caught by re-fire")]
     assert caught and caught[0] == delays[0]  # the warm restart's own delay catches it
     print("restart delay -> engine found: " + ", ".join(f"{d:.1f} s -> {rpm:.0f} rpm, {st}" for d, rpm, st in results) + f"; largest delay caught {max(caught):.1f} s")
+
+
+def _gone(pid: int, timeout_s: float) -> bool:
+    """True once ``pid`` has exited (a zombie counts: the orphaned worker's reaper is not ours)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            if Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] in ("Z", "X"):
+                return True
+        except (OSError, IndexError):
+            return True
+        time.sleep(0.002)
+    return False
+
+
+def test_a_plain_restart_after_the_units_restart_delay_catches_the_idling_engine(tmp_path):
+    """The unit's own restart path for a dead main process: systemd's, emulated step by step.
+    The main process (the ``--warm-restart`` parent, as in deploy/ess-supervisor.service) is
+    killed with SIGKILL; systemd then stops what is left of the unit (SIGTERM to the worker, which
+    sends the safe command and exits), waits ``RestartSec`` and execs ExecStart afresh - a new
+    interpreter importing everything, from the state file.  Delays from the unit's RestartSec up:
+    the engine is caught by re-firing up to some delay and back in the idle band without a crank;
+    past it found too slow or stopped - never a crank into it.  Prints exec -> first command per
+    restart and the largest delay caught (pytest -s)."""
+    restart_s, sched = unit_restart_s(), unit_scheduling()
+    delays = (restart_s, 0.3, 0.5, 0.7, 0.8, 0.9, 1.1)
+    state = tmp_path / "state"
+    args = (*RT, "--warm-restart", "--state-dir", str(state))
+    results: list[dict] = []
+    sups: list[Proc] = []
+    with NetNamespace() as ns:
+        sups.append(Proc(ns, "supervisor.process", *args, out=tmp_path / "sup0.json", prefix=sched))
+        plant = None
+        try:
+            worker = int(sups[0].wait_for(r"worker 0 is pid (\d+)", 60).group(1))
+            plant = Proc(ns, "plant_sim.process", *RT, "--operator", "idle", "--duration-s", "40", "--record-every", "1", out=tmp_path / "plant.json")
+            sups[0].wait_for("first command after adoption: RUNNING", 90)
+            for i, d in enumerate(delays, start=1):
+                time.sleep(2.5)  # at idle again
+                old = sups[-1]
+                t_kill = time.time()
+                old.p.kill()  # SIGKILL of the main process
+                old.p.wait()
+                os.kill(worker, signal.SIGTERM)  # systemd stops the rest of the unit's processes
+                assert _gone(worker, 10.0), f"worker {worker} still running after SIGTERM"
+                time.sleep(d)  # RestartSec
+                new = Proc(ns, "supervisor.process", *args, out=tmp_path / f"sup{i}.json", prefix=sched)
+                sups.append(new)
+                worker = int(new.wait_for(r"worker 0 is pid (\d+)", 20).group(1))
+                m = new.wait_for(r"^(\S+ \S+) .*first command after adoption: (\w+), (\d+) ms after the start", 20)
+                kill_to_first_ms = 1e3 * (datetime.strptime(m.group(1), "%Y-%m-%d %H:%M:%S,%f").timestamp() - t_kill)
+                state_in = m.group(2)
+                if state_in == "HANDOVER":
+                    state_in = "caught by re-fire" if new.wait_for(r"HANDOVER -> (RUNNING|STOPPING)", 20).group(1) == "RUNNING" else "re-fire too late"
+                results.append({"delay_s": d, "exec_to_first_command_ms": int(m.group(3)), "kill_to_first_command_ms": round(kill_to_first_ms), "outcome": state_in})
+                if state_in not in ("RUNNING", "caught by re-fire"):
+                    break  # the engine stops: longer delays only find it stopped
+            time.sleep(2.5)
+        finally:
+            if plant is not None:
+                plant.finish(signal.SIGTERM, 60)
+            for k, s in enumerate(sups):
+                s.finish()
+                (tmp_path / f"sup{k}.log").write_text(s.text())
+    for i, r in enumerate(results, start=1):  # the speed each new process found (its adoption)
+        r["found_rpm"] = json.loads((tmp_path / f"sup{i}.json").read_text())["adoption"]["engine_speed_rpm"]
+    p = json.loads((tmp_path / "plant.json").read_text())
+    assert not _events(p, "pinion_engaged", True)  # never a crank, whatever the delay
+    caught = [r["delay_s"] for r in results if r["outcome"] in ("RUNNING", "caught by re-fire")]
+    assert all(r["exec_to_first_command_ms"] > 0 for r in results)
+    assert results[0]["delay_s"] == restart_s and results[0]["outcome"] == "caught by re-fire", (results, tmp_path)
+    # the first restart (the unit's delay): back in the idle band before the second kill
+    t = np.asarray(p["series"]["t_s"])
+    speed = np.asarray(p["series"]["engine_speed_rpm"])
+    trips = sorted(e["t_s"] for e in _events(p, "watchdog_tripped", True))
+    clears = sorted(e["t_s"] for e in _events(p, "watchdog_tripped", False))
+    first_kill = min(x for x in trips if x > 1.0)  # the plant's watchdog, 3 periods after the last command
+    back = min(c for c in clears if c > first_kill)
+    gap_s = back - first_kill + 3 * PERIOD_S
+    assert gap_s <= 0.5, gap_s  # issue 14's target: commanding within 0.5 s of the kill
+    window = (t > first_kill) & (t < back + 2.0)
+    assert speed[window].min() > 400.0 and 800.0 <= speed[window][-1] <= 1000.0, (speed[window].min(), speed[window][-1])
+    print(
+        f"plain restart (RestartSec {restart_s:.1f} s): kill -> commanding {gap_s * 1e3:.0f} ms, lowest {speed[window].min():.0f} rpm; "
+        + "; ".join(f"delay {r['delay_s']:.1f} s: exec->first command {r['exec_to_first_command_ms']} ms, kill->first command {r['kill_to_first_command_ms']} ms, found {r['found_rpm']:.0f} rpm, {r['outcome']}" for r in results)
+        + f"; largest delay caught {max(caught):.1f} s"
+    )

@@ -68,4 +68,8 @@ def test_the_unit_fits_the_supervisor():
     assert float(service["WatchdogSec"].rstrip("s")) >= 1.0
     assert service["StateDirectory"] == "ess"
     assert "--warm-restart" in service["ExecStart"]
+    # the supervisor's own entry point, not the `ess` front end that imports every command's package
+    assert service["ExecStart"].split()[1:3] == ["-m", "supervisor.process"]
+    # SCHED_FIFO from the exec on: a restart's start-up is not held up by a busy machine
+    assert service["CPUSchedulingPolicy"] == "fifo" and int(service["CPUSchedulingPriority"]) <= int(service["LimitRTPRIO"])
     assert service["RestartSec"].endswith("ms") and float(service["RestartSec"][:-2]) <= 500.0

@@ -102,3 +102,16 @@ def test_config_check_fails_where_the_supervisor_would(installed, tmp_path):
     assert check.returncode != 0 and "missing.dbc" in check.stderr and "Traceback" not in check.stderr
     run = _run([ess, "supervisor", "--max-wall-s", "0.5"], cwd=tmp_path, env=env)
     assert run.returncode == check.returncode and "missing.dbc" in run.stderr and "Traceback" not in run.stderr, run.stderr
+
+
+def test_the_units_exec_start_form_runs_from_the_wheel(installed, tmp_path):
+    """deploy/ess-supervisor.service starts ``python -m supervisor.process`` (not the ``ess``
+    front end): that form, from the installed wheel, with the unit's --warm-restart."""
+    venv, cfg = installed
+    summary = tmp_path / "sup.json"
+    argv = [str(venv / "bin" / "python"), "-m", "supervisor.process", "--log-level", "INFO", "--mode", "realtime", "--warm-restart"]
+    r = _run([*argv, "--max-wall-s", "1", "--state-dir", str(tmp_path / "state"), "--summary", str(summary)], cwd=tmp_path, env=_env(cfg))
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = json.loads(summary.read_text())
+    assert s["hellos"] >= 10 and s["worker_generation"] == 0
+    assert "scipy" not in _run([str(venv / "bin" / "python"), "-c", "import sys, supervisor.process; print(sorted(sys.modules))"], cwd=tmp_path, env=_env(cfg)).stdout
