@@ -168,10 +168,56 @@ def link_problem(channel: str) -> str | None:
     return None
 
 
+#: Why a udp_multicast datagram was dropped before it became a frame (:meth:`LinkHealth.recv`).
+DROP_REASONS = {
+    "not_python_can_msgpack": "not python-can's msgpack encoding of a CAN message",
+    "non_local_source": "sent from an address that is not this host's",
+    "fd_frame_on_classical_bus": "a CAN FD frame on this classical-CAN bus",
+}
+
+
+class LocalAddresses:
+    """Whether an IP address is one of this host's (network namespace's) own: the kernel is asked
+    by binding a throw-away UDP socket to it, which fails (EADDRNOTAVAIL) for any address not
+    assigned to a local interface.  Answers are cached (at most ``max_cached`` addresses, then
+    the cache starts again, so a flood of forged sources cannot grow it)."""
+
+    def __init__(self, max_cached: int = 1024) -> None:
+        self.max_cached = max_cached
+        self._known: dict[str, bool] = {}
+
+    def __call__(self, addr: str) -> bool:
+        known = self._known.get(addr)
+        if known is None:
+            if len(self._known) >= self.max_cached:
+                self._known.clear()
+            known = self._known[addr] = self._bindable(addr)
+        return known
+
+    @staticmethod
+    def _bindable(addr: str) -> bool:
+        host, _, scope = addr.partition("%")
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        try:
+            with socket.socket(family, socket.SOCK_DGRAM) as sk:
+                if family == socket.AF_INET6:
+                    sk.bind((host, 0, 0, socket.if_nametoindex(scope) if scope and not scope.isdigit() else int(scope or 0)))
+                else:
+                    sk.bind((host, 0))
+        except (OSError, ValueError):
+            return False
+        return True
+
+
 class LinkHealth:
     """Send and receive failures of one open bus: an outage is reported once, counted, its
     failures logged at INFO at most once per ``report_every_s``, and its end logged with what it
     cost.  Both bus processes use it, so a link going down and up reads the same in both logs.
+
+    On udp_multicast :meth:`recv` also drops what is not a CAN frame from this host: a datagram
+    that is not python-can's msgpack encoding, one from a non-local source address (``hop_limit=0``
+    limits only what this host sends), or a CAN FD frame on the classical bus - each counted under
+    its reason (:data:`DROP_REASONS`), the first of each reason logged, never an exception.
 
     ``clock``: monotonic seconds (only for the log's rate limit and the outage length).
     """
@@ -190,6 +236,23 @@ class LinkHealth:
         self._sends_in_outage = 0
         self._recvs_in_outage = 0
         self.longest_outage_s = 0.0
+        self.dropped: dict[str, int] = {}
+        self.local = LocalAddresses()
+        self._udp: tuple[Any, Callable[..., can.Message]] | None = None
+        self._udp_bus: object | None = None
+
+    def drop(self, reason: str, detail: str = "") -> None:
+        """A received datagram that is not a frame: counted under ``reason``, the first logged."""
+        n = self.dropped.get(reason, 0) + 1
+        self.dropped[reason] = n
+        if n == 1:
+            self.log.warning(
+                "%s: dropped a datagram: %s%s; counted as %s (further ones are counted, not logged)",
+                self.name,
+                DROP_REASONS.get(reason, reason),
+                f" ({detail})" if detail else "",
+                reason,
+            )
 
     def failed(self, what: str, exc: BaseException) -> None:
         """A ``"send"`` or ``"receive"`` raised ``exc``."""
@@ -230,9 +293,12 @@ class LinkHealth:
 
     def recv(self, bus: can.BusABC, timeout: float) -> can.Message | None:
         """One ``bus.recv`` with its failure counted here (None then, after a short pause so that an
-        interface that fails at once does not spin the loop) and the outage's end noticed."""
+        interface that fails at once does not spin the loop) and the outage's end noticed.  On
+        udp_multicast the datagrams are read here (python-can's socket and decoder), so that one
+        that is not a frame from this host is dropped and counted instead of raising."""
         try:
-            msg = bus.recv(timeout=timeout)
+            udp = self._udp_parts(bus)
+            msg = bus.recv(timeout=timeout) if udp is None else self._recv_udp(udp, timeout)
         except (can.CanError, OSError) as exc:
             self.failed("receive", exc)
             time.sleep(min(timeout, 0.001))
@@ -241,6 +307,44 @@ class LinkHealth:
             self.ok()
         return msg
 
+    def _udp_parts(self, bus: can.BusABC) -> tuple[Any, Callable[..., can.Message]] | None:
+        """(python-can's multicast socket wrapper, its msgpack decoder) for a UdpMulticastBus."""
+        if bus is not self._udp_bus:
+            self._udp_bus = bus
+            self._udp = None
+            mc = getattr(bus, "_multicast", None)
+            if type(bus).__name__ == "UdpMulticastBus" and callable(getattr(mc, "recv", None)):
+                from can.interfaces.udp_multicast.utils import unpack_message
+
+                self._udp = (mc, unpack_message)
+        return self._udp
+
+    def _recv_udp(self, udp: tuple[Any, Callable[..., can.Message]], timeout: float) -> can.Message | None:
+        """python-can's ``UdpMulticastBus.recv`` (select, recvmsg with the kernel timestamp, msgpack
+        decode with ``check=True``, FD frames dropped on a classical bus), with the sender checked
+        and every datagram that is not a frame dropped and counted; until ``timeout`` has passed."""
+        mc, unpack = udp
+        deadline = None if timeout is None else time.perf_counter() + timeout
+        fd_bus = getattr(getattr(self._udp_bus, "protocol", None), "name", "") == "CAN_FD"
+        while True:
+            got = mc.recv(None if deadline is None else max(0.0, deadline - time.perf_counter()))
+            if not got:
+                return None
+            data, sender, stamp = got
+            host = str(sender[0]) if isinstance(sender, tuple) and sender else str(sender)
+            if not self.local(host):
+                self.drop("non_local_source", f"from {host}")
+                continue
+            try:
+                msg = unpack(data, replace={"timestamp": stamp}, check=True)
+            except Exception as exc:  # noqa: BLE001 - msgpack and can.Message raise many kinds: all mean "not a frame"
+                self.drop("not_python_can_msgpack", f"{len(data)} bytes from {host}: {type(exc).__name__}")
+                continue
+            if msg.is_fd and not fd_bus:
+                self.drop("fd_frame_on_classical_bus", f"id 0x{msg.arbitration_id:X} from {host}")
+                continue
+            return msg  # type: ignore[no-any-return]
+
     def summary(self) -> dict[str, Any]:
         return {
             "outages": self.outages,
@@ -248,6 +352,7 @@ class LinkHealth:
             "recv_errors": self.recv_errors,
             "longest_outage_s": self.longest_outage_s,
             "down_at_end": self.down,
+            "dropped": dict(self.dropped),
         }
 
 

@@ -40,7 +40,7 @@ def test_an_outage_is_reported_once_counted_and_its_end_logged(caplog):
     assert "send failed" in warnings[0].getMessage() and "Network is down" in warnings[0].getMessage()
     assert "back after 2.500 s" in warnings[1].getMessage() and "1000 sends and 1 receives failed" in warnings[1].getMessage()
     assert 1 <= len(infos) <= 3  # the failures go on being logged, at most once a second
-    assert h.summary() == {"outages": 1, "send_errors": 1000, "recv_errors": 1, "longest_outage_s": 2.5, "down_at_end": False}
+    assert h.summary() == {"outages": 1, "send_errors": 1000, "recv_errors": 1, "longest_outage_s": 2.5, "down_at_end": False, "dropped": {}}
     h.failed("send", OSError("again"))
     assert h.outages == 2 and h.down
 
@@ -71,3 +71,25 @@ def test_a_down_interface_is_one_error_before_python_can_opens_it():
     if r.returncode != 0 and "unshare" in r.stderr:
         pytest.skip(f"no network namespace here: {r.stderr.strip()}")
     assert "lo is down" in r.stdout, r.stdout + r.stderr
+
+
+def test_local_addresses_are_the_ones_this_host_can_bind():
+    from ess.bus import LocalAddresses
+
+    local = LocalAddresses(max_cached=2)
+    assert local("127.0.0.1") and local("0.0.0.0")  # loopback; the unbound source of the namespace's own multicast
+    assert not local("192.0.2.77") and not local("203.0.113.9")  # TEST-NET addresses: not assigned here
+    assert not local("not an address") and not local("fe80::1%nosuchif0")
+    assert len(local._known) <= 2  # the cache is bounded (a flood of forged sources cannot grow it)
+
+
+def test_a_dropped_datagram_is_counted_by_reason_and_logged_once_per_reason(caplog):
+    h = LinkHealth("test", logger=logging.getLogger("test.link"))
+    with caplog.at_level(logging.INFO, logger="test.link"):
+        for _ in range(50):
+            h.drop("not_python_can_msgpack", "8 bytes")
+        h.drop("non_local_source", "from 192.0.2.77")
+    assert h.summary()["dropped"] == {"not_python_can_msgpack": 50, "non_local_source": 1}
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(lines) == 2 and "not python-can's msgpack" in lines[0] and "192.0.2.77" in lines[1]
+    assert not h.down and h.outages == 0  # a foreign datagram is not a link failure
