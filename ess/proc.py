@@ -11,6 +11,7 @@ import math
 import os
 import signal
 import socket
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -21,29 +22,73 @@ import can
 log = logging.getLogger(__name__)
 
 
-def raise_receive_buffer(bus: can.BusABC, nbytes: int) -> int | None:
-    """Ask for an ``nbytes`` socket receive buffer on a udp_multicast or socketcan bus.
+#: ``SO_RCVBUFFORCE`` (Linux ``asm-generic/socket.h``: 33): Python's socket module has no name for it.
+#: With CAP_NET_ADMIN it sets the receive buffer beyond ``net.core.rmem_max``.
+SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33 if sys.platform.startswith("linux") else None)
 
-    Returns the size the kernel granted (Linux reports twice the request), or None when the
-    bus has no socket to tune.  Root may exceed ``net.core.rmem_max`` with SO_RCVBUFFORCE.
+#: Kernel memory one received frame takes in a socket receive buffer (the skb's truesize, which is
+#: what the buffer size is counted against), measured: socketcan 768 B (a 425 984 B buffer held 555
+#: frames of an 8000-frame burst in the vcan VM, docs/VCAN.md); udp_multicast on loopback 833 B
+#: (python-can's 164-byte msgpack datagrams of an 8-byte frame).
+FRAME_BUFFER_BYTES = {"socketcan": 768, "udp_multicast": 833}
+
+
+def _bus_socket(bus: can.BusABC) -> tuple[socket.socket | None, str]:
+    mc = getattr(getattr(bus, "_multicast", None), "_socket", None)
+    if isinstance(mc, socket.socket):
+        return mc, "udp_multicast"
+    sk = getattr(bus, "socket", None)
+    if isinstance(sk, socket.socket):
+        return sk, "socketcan"
+    return None, ""
+
+
+def raise_receive_buffer(bus: can.BusABC, nbytes: int) -> int | None:
+    """Obtain an ``nbytes`` socket receive buffer on a udp_multicast or socketcan bus.
+
+    ``SO_RCVBUFFORCE`` (by its number) where the process may (root, CAP_NET_ADMIN); else
+    ``SO_RCVBUF``, which the kernel caps at ``net.core.rmem_max`` - then a warning names the size
+    obtained, how many frames it holds, and the two ways to get the size asked for.  Linux
+    reports (and counts frames against) twice the size set.  Returns the size the kernel
+    reports, or None when the bus has no socket to tune (``virtual``) or ``nbytes`` is 0.
     """
     if nbytes <= 0:
         return None
-    sock = getattr(getattr(bus, "_multicast", None), "_socket", None) or getattr(bus, "socket", None)
-    if not isinstance(sock, socket.socket):
+    sock, kind = _bus_socket(bus)
+    if sock is None:
         return None
-    for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
-        if opt is None:
-            continue
+    linux = sys.platform.startswith("linux")
+    forced = False
+    refused = ""
+    if SO_RCVBUFFORCE is not None:
         try:
-            sock.setsockopt(socket.SOL_SOCKET, opt, nbytes)
-            break
-        except OSError:
-            continue
+            sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, nbytes)
+            forced = True
+        except OSError as exc:
+            refused = exc.strerror or str(exc)
+    if not forced:
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, nbytes)
+        except OSError as exc:
+            log.warning("receive buffer: SO_RCVBUF %d refused (%s)", nbytes, exc)
     got = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
-    log.debug("receive buffer %d bytes (asked %d)", got, nbytes)
-    return got
-
+    frames = got // FRAME_BUFFER_BYTES[kind]
+    if got < (2 * nbytes if linux else nbytes):
+        log.warning(
+            "receive buffer: asked for %d bytes, obtained %d (%s), which holds about %d frames (%d B each on %s); "
+            "a longer burst at full bus rate loses frames - give the process CAP_NET_ADMIN "
+            "(SO_RCVBUFFORCE) or raise net.core.rmem_max to %d (sysctl, deploy/ess-sysctl.conf)",
+            nbytes,
+            got,
+            f"SO_RCVBUFFORCE refused: {refused}; SO_RCVBUF is capped by net.core.rmem_max" if refused else "SO_RCVBUF is capped by net.core.rmem_max",
+            frames,
+            FRAME_BUFFER_BYTES[kind],
+            kind,
+            nbytes,
+        )
+    else:
+        log.info("receive buffer: %d bytes (%s; asked %d), holds about %d frames", got, "SO_RCVBUFFORCE" if forced else "SO_RCVBUF", nbytes, frames)
+    return got  # type: ignore[no-any-return]
 
 
 def set_realtime_priority(priority: int) -> bool:
