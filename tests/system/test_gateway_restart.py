@@ -9,6 +9,8 @@ keeps its protection state in a temporary ``--state-dir``.
   operator's joystick restarts the engine as an ESS restart (no key cycle);
 * killed in LOCKOUT, restarted cold: still locked out, no crank;
 * a crash loop (the worker killed at every crank): the cranks never exceed the attempt limit;
+* a crash loop (the worker killed in every ESS stop, after every ESS restart, and every 10 s
+  after the cap): the stops never exceed the stops-per-hour cap;
 * the main process killed at idle, systemd's plain restart emulated (the rest of the unit
   stopped, ``RestartSec`` of deploy/ess-supervisor.service, a fresh exec at the unit's priority):
   commanding within 0.5 s of the kill, the engine caught by re-firing; the delays that still catch it.
@@ -403,3 +405,64 @@ def test_a_plain_restart_after_the_units_restart_delay_catches_the_idling_engine
         + "; ".join(f"delay {r['delay_s']:.1f} s: exec->first command {r['exec_to_first_command_ms']} ms, kill->first command {r['kill_to_first_command_ms']} ms, found {r['found_rpm']:.0f} rpm, {r['outcome']}" for r in results)
         + f"; largest delay caught {max(caught):.1f} s"
     )
+
+
+def test_a_crash_loop_cannot_exceed_the_stops_per_hour_cap(tmp_path):
+    """The worker killed at every ESS stop and again once the ESS has restarted the engine, and every
+    10 s when there is no stop to kill it in (after the cap): each
+    new worker restores the stops of the last hour from the state file, so the stops end at the
+    cap (2 here, tests/system/gateway/ess_stop_cap.toml) however many restarts there were, and
+    the later workers inhibit the stop with STOPS_PER_HOUR_CAP."""
+    ess_cfg = ("--ess-config", str(ROOT / "config" / "ess.toml"), "--ess-config", str(HERE / "ess_stop_cap.toml"))
+    proc_cfg = ("--process-config", str(HERE / "process_short_duty.toml"))
+    kills = 0
+    with NetNamespace() as ns:
+        sup = Proc(ns, "supervisor.process", *RT, "--warm-restart", *ess_cfg, *proc_cfg, "--state-dir", str(tmp_path / "state"), out=tmp_path / "sup.json")
+        plant = None
+        try:
+            pid = int(sup.wait_for(r"worker 0 is pid (\d+)", 60).group(1))
+            plant = Proc(ns, "plant_sim.process", *RT, "--operator", "duty-cycle", *proc_cfg, "--duration-s", "38", "--record-every", "10", out=tmp_path / "plant.json")
+            n = 0
+
+            def kill() -> None:
+                nonlocal pid, kills, n
+                n = len(sup.lines)
+                os.kill(pid, signal.SIGKILL)
+                kills += 1
+                pid = int(sup.wait_for(r"worker \d+ is pid (\d+)", 20, start=n).group(1))
+
+            sup.wait_for(r"first command after adoption: RUNNING", 90)
+            while plant.p.poll() is None and kills < 16:
+                try:  # the next ESS stop: killed in its run-down
+                    sup.wait_for(r"-> STOPPING: stop:", 10, start=n)
+                except AssertionError:  # no stop (the cap): the crash loop goes on all the same
+                    if plant.p.poll() is None:
+                        kill()
+                    continue
+                time.sleep(0.3)  # the fuel cut is out (a kill before the state write cuts a stop never commanded)
+                kill()
+                try:  # the ESS restart by the new worker: killed again with the engine running
+                    sup.wait_for(r"ESS RUNNING: HANDOVER -> RUNNING", 15, start=n)
+                except AssertionError:
+                    continue
+                kill()
+            assert plant.finish(None, 90) == 0, plant.text()[-2000:]
+        finally:
+            if plant is not None:
+                plant.finish(signal.SIGKILL)
+            sup.finish()
+            (tmp_path / "sup.log").write_text(sup.text())
+    log = sup.text()
+    p = json.loads((tmp_path / "plant.json").read_text())
+    # the stops the plant saw (SUP_ESS_STATUS in STOPPING: the fuel cut was commanded); each was on
+    # disk before its frames went out, so every later worker counts it
+    states = [e["value"] for e in p["events"] if e["what"] == "ess_state"]
+    stops = sum(1 for a, b in zip(states, states[1:]) if b == int(EssState.STOPPING) and a != b)
+    assert kills >= 5, (kills, log[-3000:])
+    assert stops == 2, (stops, kills, states)  # the cap reached, never exceeded
+    after_cap = log.split("-> STOPPING: stop:")[-1]
+    assert after_cap.count("state restored from") >= 2 and "STOPS_PER_HOUR_CAP (2 stops in the last hour (cap 2))" in log  # restored, still capped
+    t = np.asarray(p["series"]["t_s"])
+    speed = np.asarray(p["series"]["engine_speed_rpm"])
+    assert speed[-1] > 700.0 and t[-1] > 30.0
+    print(f"{kills} workers killed, {stops} ESS stops (cap 2)")
