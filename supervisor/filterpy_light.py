@@ -58,6 +58,10 @@ def kalman_filter_class() -> type:
     if spec is None or not spec.submodule_search_locations:
         raise ImportError("filterpy is not installed")
     base = Path(next(iter(spec.submodule_search_locations)))
+    if not ((base / "common" / "helpers.py").is_file() and (base / "kalman" / "kalman_filter.py").is_file()):
+        from filterpy.kalman import KalmanFilter  # another layout of filterpy: the ordinary import
+
+        return KalmanFilter  # type: ignore[no-any-return]
     helpers = sys.modules.get(_HELPERS) or _exec_file(_HELPERS, base / "common" / "helpers.py")
     # kalman_filter.py says `from filterpy.stats import logpdf` and `from filterpy.common import
     # pretty_str, reshape_z`: stand-ins for those two packages (and their parent) answer while it
