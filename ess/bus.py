@@ -232,6 +232,7 @@ class LinkHealth:
         self.send_errors = 0
         self.recv_errors = 0
         self._t_down = 0.0
+        self._t_down_wall = 0.0
         self._next_report = 0.0
         self._sends_in_outage = 0
         self._recvs_in_outage = 0
@@ -267,6 +268,7 @@ class LinkHealth:
             self.down = True
             self.outages += 1
             self._t_down = now
+            self._t_down_wall = time.time()  # frame timestamps are wall-clock (kernel receive time)
             self._next_report = now + self.report_every_s
             self.log.warning("%s: bus %s failed: %s; outage %d, the safe side is held until it returns", self.name, what, exc, self.outages)
         elif now >= self._next_report:
@@ -303,8 +305,8 @@ class LinkHealth:
             self.failed("receive", exc)
             time.sleep(min(timeout, 0.001))
             return None
-        if msg is not None and self.down:
-            self.ok()
+        if msg is not None and self.down and not (msg.timestamp < self._t_down_wall):
+            self.ok()  # a frame that arrived after the failure (one queued before it proves nothing)
         return msg
 
     def _udp_parts(self, bus: can.BusABC) -> tuple[Any, Callable[..., can.Message]] | None:

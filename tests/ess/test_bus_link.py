@@ -93,3 +93,23 @@ def test_a_dropped_datagram_is_counted_by_reason_and_logged_once_per_reason(capl
     lines = [r.getMessage() for r in caplog.records]
     assert len(lines) == 2 and "not python-can's msgpack" in lines[0] and "192.0.2.77" in lines[1]
     assert not h.down and h.outages == 0  # a foreign datagram is not a link failure
+
+
+def test_a_frame_queued_before_the_failure_does_not_end_the_outage():
+    """vcan0 taken down: the socket still holds frames received before; reading them must not
+    report the link back (the vcan tier saw a false 'back after 0.194 s' and a second outage)."""
+    import time
+
+    bus = can.Bus(interface="virtual", channel="h1-link-test", receive_own_messages=False)
+    peer = can.Bus(interface="virtual", channel="h1-link-test")
+    try:
+        h = LinkHealth("test", logger=logging.getLogger("test.link"))
+        peer.send(can.Message(arbitration_id=1, data=b"\x01", is_extended_id=False, timestamp=time.time()))
+        time.sleep(0.01)
+        h.failed("send", can.CanOperationError("Network is down"))
+        assert h.recv(bus, 0.1) is not None and h.down  # queued before the failure: still down
+        peer.send(can.Message(arbitration_id=1, data=b"\x02", is_extended_id=False))
+        assert h.recv(bus, 0.1) is not None and not h.down and h.outages == 1  # arrived after it: back
+    finally:
+        bus.shutdown()
+        peer.shutdown()
