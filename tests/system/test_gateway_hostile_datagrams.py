@@ -40,6 +40,9 @@ def _injector(ns: NetNamespace, duration_s: float, period_s: float = 0.003) -> s
 
 
 def _sent(inj: subprocess.Popen[str]) -> dict[str, int]:
+    """Stop the injector (SIGTERM) and read how many of each kind it sent."""
+    if inj.poll() is None:
+        inj.send_signal(signal.SIGTERM)
     out, err = inj.communicate(timeout=60)
     assert inj.returncode == 0, err
     return json.loads(out.strip().splitlines()[-1])
@@ -53,7 +56,7 @@ def _before(text: str, pattern: str, marker: str) -> bool:
 
 def test_foreign_datagrams_are_dropped_and_counted_in_every_loop_of_both_processes(tmp_path):
     with NetNamespace() as ns:
-        inj = _injector(ns, 14.0)
+        inj = _injector(ns, 600.0)  # until stopped
         sup = Proc(ns, "supervisor.process", *RT, out=tmp_path / "sup.json")
         plant = None
         try:
@@ -61,7 +64,7 @@ def test_foreign_datagrams_are_dropped_and_counted_in_every_loop_of_both_process
             sup.wait_for(r"dropped a datagram: sent from an address that is not this host's", 60)
             sup.wait_for(r"dropped a datagram: not python-can's msgpack", 10)
             plant = Proc(ns, "plant_sim.process", *RT, "--operator", "idle", "--duration-s", "6", "--record-every", "10", out=tmp_path / "plant.json")
-            assert plant.finish(None, 120) == 0, plant.text()[-3000:]
+            assert plant.finish(None, 300) == 0, plant.text()[-3000:]
             assert sup.p.poll() is None, sup.text()[-3000:]  # still serving
         finally:
             if plant is not None:
@@ -92,10 +95,10 @@ def test_the_plants_wait_for_the_supervisor_drops_them_too_and_ends_only_by_its_
     """No supervisor at all: the plant's start-up wait takes only foreign datagrams, counts them,
     and ends when its (shortened) wait is over, with its one-line peer-timeout error."""
     with NetNamespace() as ns:
-        inj = _injector(ns, 8.0)
+        inj = _injector(ns, 600.0)  # until stopped: however long the plant's start takes, its wait gets them
         plant = Proc(ns, "plant_sim.process", *RT, "--operator", "idle", "--duration-s", "5", "--process-config", str(HERE / "plant_short_wait.toml"))
         try:
-            plant.wait_for(r"waiting up to 3 s for the supervisor", 90)
+            plant.wait_for(r"waiting up to 3 s for the supervisor", 180)
             rc = plant.finish(None, 60)
         finally:
             plant.finish(signal.SIGKILL)

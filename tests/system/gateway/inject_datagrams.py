@@ -7,11 +7,12 @@ Cycles through: bytes that are not msgpack; msgpack that is no CAN message (a li
 unknown keys); a message python-can refuses (``check=True``: 9 data bytes on classical CAN);
 a datagram cut short; and a well-formed python-can frame whose IP source address is forged
 (192.0.2.77, TEST-NET-1: not an address of this namespace; raw socket, root).  Prints one JSON
-line with how many of each it sent."""
+line with how many of each it sent (at the end, or on SIGTERM)."""
 
 from __future__ import annotations
 
 import json
+import signal
 import socket
 import struct
 import sys
@@ -53,7 +54,9 @@ sent = {k: 0 for k in (*kinds, "forged_source")}
 names = list(sent)
 t_end = time.monotonic() + DURATION_S
 i = 0
-while time.monotonic() < t_end:
+stop = []
+signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+while time.monotonic() < t_end and not stop:
     kind = names[i % len(names)]
     if kind == "forged_source":
         # a frame that would otherwise be taken: a plausible identifier, python-can's encoding
