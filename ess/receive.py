@@ -31,7 +31,10 @@ Hostile traffic (issue 15):
   it as sent (python-can ``is_rx=False``) or its payload (counter and CRC included) equals one of
   the last sends of that identifier - else it is an *identifier conflict*: another sender on the
   bus uses this node's identifier.  Conflicts are counted (reason ``id_conflict``), logged in
-  words, and :meth:`Receiver.conflict` is true until ``id_conflict_hold_s`` after the last one.
+  words, and :meth:`Receiver.conflict` is true until ``id_conflict_hold_s`` after the last one
+  on a *protected* message (CRC and counter: the frames a starter or fuel decision rests on); a
+  conflict on a standard J1939 PGN (``ET1``, ``EEC1``, ``LFE1``, ``VEP1``) is counted, rejected and
+  logged, but drives no safe side, so one such frame never aborts a crank.
 
 Time: the rate windows and hold times run on the ``now`` the node passes to
 :meth:`Receiver.receive` (its own time base), or else on the frame's timestamp.
@@ -237,7 +240,7 @@ class Receiver:
                     del q[next(iter(q))]  # the oldest
 
     def conflict(self, now: float) -> bool:
-        """An identifier conflict was seen within ``id_conflict_hold_s`` before ``now``."""
+        """An identifier conflict on a protected message was seen within ``id_conflict_hold_s`` before ``now``."""
         t = self.last_conflict_t
         if t is None:
             return False
@@ -268,12 +271,17 @@ class Receiver:
         self.own_echoes += 1
         return True
 
-    def _own_frame(self, msg: can.Message, fid: int, name: str, ts: float, now: float) -> Rejected | None:
-        """A frame with one of this node's identifiers: its echo (None) or a conflict."""
+    def _own_frame(self, msg: can.Message, fid: int, name: str, ts: float, now: float, protected: bool) -> Rejected | None:
+        """A frame with one of this node's identifiers: its echo (None) or a conflict.
+
+        Every conflict is counted and rejected; only one on a protected message (CRC and counter:
+        the frames a starter or fuel decision rests on) holds :meth:`conflict` - a foreign frame
+        of a standard J1939 PGN (``ET1``, ``EEC1`` ...) must not abort a crank (issue 15 item 3)."""
         if self.echo(msg):
             return None
         self.conflicts[name] += 1
-        self.last_conflict_t = now
+        if protected:
+            self.last_conflict_t = now
         if not self._conflict_logged:
             self._conflict_logged = True
             log.warning(
@@ -360,7 +368,7 @@ class Receiver:
         if md is None:
             return self._reject("unknown_id", fid, ts, None)
         if fid in self._own:
-            return self._own_frame(msg, fid, md.name, ts, t)
+            return self._own_frame(msg, fid, md.name, ts, t, md.protected)
         if self.accept is not None and md.name not in self.accept:
             self.ignored += 1
             return None

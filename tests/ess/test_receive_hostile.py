@@ -305,3 +305,22 @@ def test_a_resync_never_accepts_a_repeat_of_the_accepted_counter() -> None:
     assert rx.receive(_copy(a)).reason == "counter_jump"  # type: ignore[union-attr]  # c-1 after c: 15 ahead
     assert rx.receive(_copy(b)).reason == "counter_repeat"  # type: ignore[union-attr]  # consistent with it, but a repeat
     assert rx.resyncs[NAME] == 0 and isinstance(rx.receive(tx.frame(NAME, CMD, 0.004)), Decoded)
+
+
+def test_a_conflict_on_a_standard_pgn_is_counted_but_holds_no_safe_side() -> None:
+    """A foreign ET1 with the plant's identifier (e.g. one 7-byte ET1 during a crank) is a counted,
+    rejected conflict, but no starter or fuel decision rests on ET1, so conflict() stays false; a
+    foreign PLANT_OPERATOR (protected) holds it."""
+    rx = Receiver(CODEC, own_sender="PLANT", id_conflict_hold_s=0.5)
+    et1 = can.Message(arbitration_id=CODEC.by_name["ET1"].frame_id, is_extended_id=True, data=bytes(7), timestamp=1.0)
+    r = rx.receive(et1, now=1.0)
+    assert isinstance(r, Rejected) and r.reason == "id_conflict" and r.name == "ET1"
+    assert rx.conflicts == {"ET1": 1} and rx.conflicts_total == 1
+    assert not rx.conflict(1.0) and rx.last_conflict_t is None
+    md = CODEC.by_name["PLANT_OPERATOR"]
+    values = {n: 0 for n in md.signal_names if n not in ("Crc", "Counter")}  # the transmitter fills CRC and counter
+    op = Transmitter(CODEC, "PLANT").frame("PLANT_OPERATOR", values, 1.1)
+    r2 = rx.receive(op, now=1.1)
+    assert isinstance(r2, Rejected) and r2.reason == "id_conflict"
+    assert rx.conflict(1.1) and rx.conflict(1.6) and not rx.conflict(1.61)
+    assert rx.conflicts == {"ET1": 1, "PLANT_OPERATOR": 1}
