@@ -244,6 +244,10 @@ def test_record_live_udp_multicast_in_private_netns(synth: dict[str, Path], tmp_
         "    while users() < 2 and time.monotonic() < t_end:\n"
         "        time.sleep(0.05)\n"
         "    time.sleep(0.2)\n"
+        "    import socket\n"
+        "    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)\n"
+        "    for _ in range(5):  # datagrams that are not python-can's encoding: dropped and counted, never raised (43113: python-can's default port)\n"
+        "        raw.sendto(b'not a CAN frame', ('239.74.163.2', 43113))\n"
         "    for k, m in enumerate(trace_io.read_messages(sys.argv[1])):\n"
         "        if k >= 300: break\n"
         "        bus.send(m)\n"
@@ -259,6 +263,7 @@ def test_record_live_udp_multicast_in_private_netns(synth: dict[str, Path], tmp_
     r = subprocess.run(["unshare", "--net", "sh", "-c", NETNS + cmd], capture_output=True, text=True, timeout=90, cwd=os.getcwd())
     assert r.returncode == 0, r.stdout + r.stderr
     assert "recorded 300 frames" in r.stdout
+    assert "not_python_can_msgpack" in r.stderr, r.stderr  # the garbage datagrams, counted by reason
     got = list(trace_io.iter_trace(out))
     want = [trace_io.message_to_frame(m) for m in list(synth_messages(CODEC, 3.0))[:300]]
     assert [g[1:] for g in got] == [w[1:] for w in want]

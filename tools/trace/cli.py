@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from ess.jsonout import finite_json
-from ess.bus import add_bus_arguments, open_bus, settings_from_args
+from ess.bus import LinkHealth, add_bus_arguments, open_bus, settings_from_args
 from ess.errors import CheckFailed, TraceError, UserError
 from ess.messages import load_codec
 from ess.proc import raise_receive_buffer
@@ -110,13 +110,16 @@ def _record(args: argparse.Namespace) -> int:
             # a recorder that falls behind a faster-than-real-time lockstep pair must not lose frames
             # to a full socket buffer (udp_multicast, socketcan): the kernel holds the backlog
             raise_receive_buffer(bus, args.receive_buffer_bytes)
+            # the one counted receive of the bus processes: a udp_multicast datagram that is not a
+            # frame from this host, or a socket error, is counted and logged, never raised
+            link = LinkHealth("ess trace record")
             try:
                 while True:
                     el = time.monotonic() - t_start
                     if args.duration_s is not None and el >= args.duration_s:
                         break
                     timeout = 0.2 if args.duration_s is None else max(0.0, min(0.2, args.duration_s - el))
-                    msg = bus.recv(timeout=timeout)
+                    msg = link.recv(bus, timeout)
                     if msg is None:
                         continue
                     writer.on_message_received(msg)
@@ -129,6 +132,8 @@ def _record(args: argparse.Namespace) -> int:
                 pass  # Ctrl-C ends a recording; the files are closed below
             finally:
                 bus.shutdown()
+            if link.dropped or link.outages:
+                print(f"ess trace record: not recorded: {link.summary()}", file=sys.stderr)
     finally:
         writer.stop()
         prog.close(n)
