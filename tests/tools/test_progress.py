@@ -60,3 +60,18 @@ def test_no_progress_means_nothing() -> None:
     p.update(5.0)
     p.close()
     assert out.getvalue() == ""
+
+
+def test_a_benchmark_reports_progress_off_a_terminal_and_keeps_stdout_json() -> None:
+    """`ess bench scenario` (half a minute and more) writes plain progress lines on a non-terminal
+    stderr; stdout stays one JSON document."""
+    import json
+    import subprocess
+    import sys
+
+    r = subprocess.run(
+        [sys.executable, "-m", "ess.cli", "bench", "scenario", "--duration-s", "20"], capture_output=True, text=True, timeout=300
+    )
+    assert r.returncode == 0, r.stderr
+    assert "ess bench scenario idle-heavy: 100% 20/20 s simulated" in r.stderr, r.stderr
+    assert json.loads(r.stdout)["benchmark"] == "scenario"

@@ -81,10 +81,17 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             run_one(s)
         return time.perf_counter() - t0, time.process_time() - c0
 
+    from ess.progress import Progress
+
+    bar = Progress(4, "ess bench fleet (serial, 1 worker, 2 workers, serial)", lines=True, every_s=0.0, unit="passes")
     (s1, c1) = serial()
+    bar.update(1)
     w1, start1, n1 = _parallel(study, tmp / "w1", 1)
+    bar.update(2)
     w2, start2, n2 = _parallel(study, tmp / "w2", 2)
+    bar.update(3)
     (s2, c2) = serial()
+    bar.close()
     ser = 0.5 * (s1 + s2)
     from fleet.store import Store
 

@@ -17,8 +17,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     from sim.report import run_metrics
     from sim.scenario import run_scenario
 
+    from ess.progress import Progress
+
     sc = load_scenario(scenario_path(args.scenario))
-    r = run_scenario(sc, ess_enabled=True, duration_s=args.duration_s)
+    total = args.duration_s if args.duration_s is not None else sc.duration_s
+    bar = Progress(total, f"ess bench scenario {sc.name}", lines=True, unit="s simulated")  # a line every 5 s off a terminal
+    r = run_scenario(sc, ess_enabled=True, duration_s=args.duration_s, progress=bar.update)
+    bar.close()
     simulated = float(r.series["t_s"][-1])
     m = run_metrics(r.series)  # the simulated figures: a speed change must leave them as they are
     return {

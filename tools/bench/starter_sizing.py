@@ -61,8 +61,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     out: dict[str, Any] = {"count": args.count, "seed": args.seed, "handover_rpm": target, "crank_time_max_s": crank_s,
                            "conditions": {}}
     smallest = {}
+    from ess.progress import Progress
+
+    bar = Progress(len(conditions) * (1 + len(torques)), "ess bench starter-sizing", lines=True, every_s=0.0, unit="sweeps")
+    done = 0
     for name, cond in conditions.items():
         stops = sweep_rundowns(params, args.count, seed=args.seed, **cond)
+        done += 1
+        bar.update(done)
         recs = [s for s, _ in stops]
         before = np.array([r.stop_before_tdc_deg for r in recs])
         per_torque = {}
@@ -70,6 +76,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         for tq in torques:
             res = [restart(snap, params, tq, target_rpm=target, max_s=crank_s, ambient_C=cond["ambient_C"]) for _, snap in stops]
             per_torque[f"{tq:g}"] = _stats(res)
+            done += 1
+            bar.update(done)
             if t_min is None and all(r.restarted for r in res):
                 t_min = tq
         smallest[name] = t_min
@@ -84,6 +92,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "smallest_peak_torque_Nm": t_min,
             "per_peak_torque": per_torque,
         }
+    bar.close()
     worst = None if None in smallest.values() else max(smallest.values())
     default = None if worst is None else float(math.ceil(args.margin * worst))
     out["smallest_peak_torque_Nm"] = worst

@@ -47,7 +47,7 @@ def _progress_factory() -> tuple[Callable[[str, int, int], None], Callable[[], N
             for other in bars.values():
                 other.close()
             bars.clear()
-            b = bars[stage] = Progress(total, f"stage {stage}")
+            b = bars[stage] = Progress(total, f"ess identify: stage {stage}", lines=True, unit="iterations at most")  # a line every 5 s off a terminal
         b.update(min(done, total))
 
     def close() -> None:
