@@ -37,7 +37,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     reason = netns_unavailable_reason()
     if reason:
         raise NetNamespaceError(f"ess bench bus needs a private network namespace: {reason}")
+    from ess.progress import Progress
+
     out: dict[str, Any] = {}
+    bar = Progress(2, "ess bench bus (lockstep pair, real-time pair)", lines=True, every_s=0.0, unit="runs")
     with tempfile.TemporaryDirectory(prefix="ess-bench-bus-") as tmp, NetNamespace() as ns:
         lk = run_pair(
             ["--mode", "lockstep", "--operator", "stop-start-cycle", "--duration-s", str(args.lockstep_s), "--record-every", "500", *UDP_ARGS],
@@ -47,6 +50,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             timeout_s=max(600.0, 60 * args.lockstep_s),
             log_level="WARNING",
         )
+        bar.update(1)
         p, s = lk.plant, lk.supervisor
         out["lockstep"] = {
             "control_period_s": p.get("control_period_s"),
@@ -67,6 +71,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             timeout_s=args.realtime_s + 300.0,
             log_level="WARNING",
         )
+        bar.update(2)
+        bar.close()
         p, s = rt.plant, rt.supervisor
         steps = p.get("steps") or 0
         # the first step runs before any command can exist: not a miss of the loop

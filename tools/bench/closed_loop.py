@@ -23,11 +23,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     from sim.cli import run_start
 
     run_start(args.method, duration_s=0.2)  # warm-up: numba cache load, imports
+    from ess.progress import Progress
+
     walls = []
+    bar = Progress(args.repeats, "ess bench closed-loop", lines=True, unit="runs")  # a line every 5 s off a terminal
     for i in range(args.repeats):
         t0 = time.perf_counter()
         run_start(args.method, duration_s=args.duration_s, seed=i)
         walls.append(time.perf_counter() - t0)
+        bar.update(i + 1)
+    bar.close()
     best = min(walls)
     extra: dict[str, Any] = {}
     if args.breakdown:

@@ -97,6 +97,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
              ("battery-crank", "a': conventional starter cranking, no injection", 3.0),
              ("key-start", "b: conventional start to idle with combustion", 15.0),
              ("key-start-auto", "b with resolution='auto': mean-value model once running steadily above 700 rpm", 15.0))
+    from ess.progress import Progress
+
+    bar = Progress(len(cases) * repeat, "ess bench plant", lines=True, unit="runs")  # a line every 5 s off a terminal
     for case, what, duration in cases:
         walls = []
         cmds: list[ActuatorCommand] = []
@@ -104,6 +107,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         for _ in range(repeat):
             wall, cmds, final = _drive(params, case, duration)
             walls.append(wall)
+            bar.update(bar.done + 1)
         best = min(walls)
         entry: dict[str, Any] = {
             "what": what,
@@ -137,4 +141,5 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 "max_speed_error_first_3s_rpm": round(float(err[early].max()), 4),
             }
         result["cases"][case] = entry
+    bar.close()
     return result

@@ -35,17 +35,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
+    from ess.progress import Progress
+
     codec = load_codec()
+    # a line after each timed stage (outside the timers): generate, parse, LogReader, check, decode, one signal, busload
+    bar = Progress(7, "ess bench trace", lines=True, every_s=0.0, unit="stages")
     with tempfile.TemporaryDirectory() as td:
         path = Path(args.keep) if args.keep else Path(td) / "bench.log"
         t = time.perf_counter()
         n = trace_io.write_candump(path, synth_frames_fast(codec, args.duration_s))
         gen_s = time.perf_counter() - t
+        bar.update(1)
         size = os.path.getsize(path)
 
         t = time.perf_counter()
         k = sum(1 for _ in trace_io.iter_trace(path))
         parse_s = time.perf_counter() - t
+        bar.update(2)
         assert k == n
 
         m = min(n, args.logreader_frames)
@@ -55,24 +61,30 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             pass
         reader.stop()
         lr_s = time.perf_counter() - t
+        bar.update(3)
 
         t = time.perf_counter()
         rep = TraceChecker(codec).feed_all(trace_io.iter_trace(path))
         check_s = time.perf_counter() - t
+        bar.update(4)
 
         t = time.perf_counter()
         with open(os.devnull, "w") as out:
             lines = write_lines(trace_io.iter_trace(path), FrameFormatter(codec), out)
         decode_s = time.perf_counter() - t
+        bar.update(5)
 
         t = time.perf_counter()
         sel = FrameFormatter(codec, {"SUP_ESS_STATUS": ["EssState"]})
         sel_lines = write_lines(trace_io.iter_trace(path), sel, io.StringIO())
         decode_sel_s = time.perf_counter() - t
+        bar.update(6)
 
         t = time.perf_counter()
         bl = measure_bus_load(trace_io.iter_trace(path), codec, 500_000)
         busload_s = time.perf_counter() - t
+        bar.update(7)
+        bar.close()
 
     us = 1e6 / n
     return {
