@@ -88,14 +88,27 @@ def test_monitor_on_a_trace_shows_the_stop_in_words_and_quits_on_q(trace: Path) 
         t.close()
 
 
+# the header's time: seconds of a trace stamped from 0, or the UTC time of day of an epoch-stamped one
+# (the project's simulated traces: 2026-01-01T00:00:00Z + simulated time)
+_T = r"t = (?:([\d.]+) s|\d{4}-\d\d-\d\d (\d\d):(\d\d):([\d.]+) UTC)"
+
+
+def _t(screen: str) -> float:
+    m = re.search(_T, screen)
+    assert m is not None, screen
+    if m.group(1) is not None:
+        return float(m.group(1))
+    return 3600.0 * int(m.group(2)) + 60.0 * int(m.group(3)) + float(m.group(4))
+
+
 def test_monitor_plays_a_trace_at_the_chosen_speed(trace: Path) -> None:
     t = Tmux([*ESS, "monitor", "--trace", str(trace), "--speed", "2"])
     try:
-        t.wait_for(r"t = [1-9][\d.]* s", 60)
+        t.wait_for(r"t = (?:[1-9][\d.]* s|\d{4}-\d\d-\d\d \d\d:\d\d:(?:0[1-9]|[1-5]\d)[\d.]* UTC)", 60)
         t0 = time.monotonic()
-        first = float(re.search(r"t = ([\d.]+) s", t.screen()).group(1))
+        first = _t(t.screen())
         time.sleep(4.0)
-        later = float(re.search(r"t = ([\d.]+) s", t.screen()).group(1))
+        later = _t(t.screen())
         wall = time.monotonic() - t0
         # 2x: about 8 s of trace in 4 s (never more than 2x; a busy machine may fall behind)
         assert 1.0 * wall < later - first <= 2.0 * wall + 0.6, (first, later, wall)

@@ -196,7 +196,9 @@ def test_a_burst_at_full_rate_loses_no_genuine_frame(transport_run):
     # ... and every genuine one: each frame the plant sent was accepted by the supervisor, and each
     # supervisor tick's command by the plant (nothing else rejected: no counter gap, no CRC fault)
     assert sum(sup["rx_accepted"].values()) == plant["frames_sent"], (sup["rx_accepted"], plant["frames_sent"])
-    assert plant["rx_accepted"]["SUP_ENGINE_CMD"] >= sup["ticks"] and plant["link"]["dropped"] == {} == sup["link"]["dropped"]
+    # (the supervisor's answer to the plant's very last step may arrive after the plant has stopped
+    # reading: one command short is the end of the run, not a loss)
+    assert plant["rx_accepted"]["SUP_ENGINE_CMD"] >= sup["ticks"] - 1 and plant["link"]["dropped"] == {} == sup["link"]["dropped"]
     print(f"burst: {BURST_FRAMES} frames by cangen -g 0 in {burst_s:.2f} s (wall, VM); supervisor accepted {sum(sup['rx_accepted'].values())} of "
           f"{plant['frames_sent']} plant frames, plant {plant['rx_accepted']['SUP_ENGINE_CMD']} commands for {sup['ticks']} ticks")  # fmt: skip
 

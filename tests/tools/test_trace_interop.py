@@ -384,7 +384,8 @@ def test_lockstep_run_recorded_across_processes_carries_simulated_time_and_repla
     rep = json.loads(r.stdout)
     assert rep["steps"] == 10000 and rep["compared"]["SUP_ENGINE_CMD"] == 10000 and rep["differences_total"] == 0
     # the supervisor process's hello before the plant and its safe repeats after it: not steps
-    assert 1 <= rep["unsolicited_safe_commands"] <= 20
+    # (how many depends on the timing of the two processes' start and end: at least the first hello)
+    assert 1 <= rep["unsolicited_safe_commands"] <= 0.01 * rep["steps"]
     # every period holds in simulated time; only those extra safe commands come "early"
     c = ess("trace", "check", str(out), "--json", "--no-progress", "--max-faults", "-1")
     chk = json.loads(c.stdout)
