@@ -169,6 +169,7 @@ class PlantNode:
         self.stale_echoes = 0
         self._next_due: dict[str, float] = {name: 0.0 for name, md in codec.by_name.items() if md.sender == "PLANT"}
         self._next_slow = 0.0  # earliest next due time of the messages other than PLANT_CRANK
+        self._conflict_sent = False  # an identifier conflict has been reported on PLANT_MACHINE (issue 15)
         self._fuel_g_prev = 0.0
         self._fuel_t_prev = 0.0
         self._fuel_rate_L_h = 0.0
@@ -264,6 +265,14 @@ class PlantNode:
     def _frames(self, r: SensorReadings, op: OperatorFrame) -> list[can.Message]:
         t = self.t_s
         out: list[can.Message] = []
+        conflict = self.rx.conflict(t)
+        if conflict and not self._conflict_sent:
+            # a new identifier conflict (e.g. a forged PLANT_OPERATOR) goes out on PLANT_MACHINE at
+            # once, as a J1939 message "on change", not at its next 100 ms slot: the supervisor holds
+            # its safe side within a period instead of acting on the forged frame for 50 periods
+            self._next_due["PLANT_MACHINE"] = t
+            self._next_slow = t
+        self._conflict_sent = conflict
         if t + 1e-9 >= self._next_slow:  # one of the slower messages is due
             self._slow_frames(r, op, out)
             self._next_slow = min(v for k, v in self._next_due.items() if k != "PLANT_CRANK")

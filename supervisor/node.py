@@ -172,6 +172,7 @@ class SupervisorNode:
         self._step_s = self.dt
         self._relax_until = -math.inf
         self._crank_min_V = math.inf  # lowest battery voltage of the last crank (stop inhibit, config/ess.toml)
+        self._starter_cmd_t = -math.inf  # when this node last sent a solenoid or starter-torque command
         self.tx = Transmitter(codec, "SUPERVISOR")
         self.ess = EssController(ess)
         # ESS restarts use start_method; the operator's key start (restart reason KEY_START) uses
@@ -480,6 +481,8 @@ class SupervisorNode:
                 "ess_enabled": self.ess_enabled,
                 "last_crank_min_voltage_V": self._crank_min_V,
                 "id_conflict": conflict,
+                "starter_feedback": (meas.solenoid_feedback or meas.pinion_engaged) and not self.monitor.is_stale("PLANT_ELEC", now),
+                "starter_cmd_t_s": self._starter_cmd_t,
             },
         )
         if not self._adopted:
@@ -535,6 +538,8 @@ class SupervisorNode:
         elif not stale:
             self.fault_reported = False
 
+        if cmd.solenoid or cmd.starter_torque_cmd_Nm > 0.0:
+            self._starter_cmd_t = now
         self.last = TickRecord(now, cmd, out, self._soc_est, stale, invalid, sm.phase, gated, out.events, conflict)
         frames = [self._engine_cmd_frame(cmd, now)]
         if now + 1e-9 >= self._next_status_t:

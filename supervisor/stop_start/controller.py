@@ -99,9 +99,10 @@ _ENGINE_READY_PHASES = (StartPhase.RUNNING, StartPhase.IDLE)
 
 # (checked apart: last_crank_min_voltage_V may be +inf, "no crank yet"; coolant_temp_C may be NaN,
 # "not known yet" - ET1 comes once a second, and a restarted supervisor must not hold the fuel off a
-# running engine until it arrives: an unknown coolant temperature inhibits a stop, nothing else)
+# running engine until it arrives: an unknown coolant temperature inhibits a stop, nothing else;
+# starter_cmd_t_s is -inf until the node first commands the starter)
 _FLOAT_FIELDS: tuple[str, ...] = tuple(
-    f.name for f in fields(EssInputs) if f.type in ("float", float) and f.name not in ("last_crank_min_voltage_V", "coolant_temp_C")
+    f.name for f in fields(EssInputs) if f.type in ("float", float) and f.name not in ("last_crank_min_voltage_V", "coolant_temp_C", "starter_cmd_t_s")
 )
 _float_values = attrgetter(*_FLOAT_FIELDS)
 _operator_values = attrgetter(*JOYSTICKS, *TRAVEL)

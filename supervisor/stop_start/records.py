@@ -43,6 +43,11 @@ class EssInputs:
     ess_enabled: bool
     last_crank_min_voltage_V: float = math.inf  # lowest battery voltage of the last crank (inf: no crank yet)
     id_conflict: bool = False  # an identifier conflict is active (set by the node, issue 15)
+    # the plant's starter feedback (PLANT_ELEC SolenoidFb or PinionEngaged, fresh), and when the node
+    # last sent a command that energises the solenoid or asks for starter torque (-inf: never) -
+    # feedback with no recent command of the node's own is a starter nobody here commanded (issue 15)
+    starter_feedback: bool = False
+    starter_cmd_t_s: float = -math.inf
 
 
 @dataclass(frozen=True)
