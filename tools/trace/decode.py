@@ -24,9 +24,13 @@ from typing import IO
 
 from ess.errors import UserError
 from ess.e2e import e2e_crc
+from ess.j1939.ids import PGN_ADDRESS_CLAIMED, PGN_TP_CM, PGN_TP_DT, parse_id
+from ess.j1939.tp import TpMessage
 from ess.messages import MessageCodec, MessageDef, SignalDef
 from tools.trace.fast import compile_range_checks
 from tools.trace.io import DATA, ERROR, REMOTE, Frame
+from tools.trace.j1939 import J1939_PGNS, PGN_LABELS, J1939Context, describe, describe_message, pgn_text
+from tools.trace.j1939 import context as j1939_context
 
 Formatter = Callable[[int], str]
 
@@ -130,25 +134,64 @@ def resolve_filters(codec: MessageCodec, messages: Sequence[str] | None, signals
 
 
 class FrameFormatter:
-    """Formats frames as decode lines, with optional message/signal selection."""
+    """Formats frames as decode lines, with optional message/signal selection.
 
-    def __init__(self, codec: MessageCodec, selection: dict[str, list[str] | None] | None = None, relative_to: float | None = None) -> None:
+    J1939 (:mod:`tools.trace.j1939`): DBC messages match by PGN and sender (a standard PGN from any
+    address, a proprietary one from where its node claimed); the line names the sender
+    (``sa=128(SUPERVISOR)`` after the message name) once the trace holds address claims or when the
+    frame does not come from the DBC's address - a trace without claims, from the DBC's addresses,
+    decodes as before.  Address claims, requests, acknowledgements, TP.CM/TP.DT, DM1/DM2, SOFT and
+    CI print decoded; a TP session's reassembled message follows its last packet on a line of its
+    own (``DM1 ... via=TP.BAM``), a dropped session on a ``TP.drop`` line.  With a selection only
+    the selected DBC messages print (claims still steer the matching).
+    """
+
+    def __init__(self, codec: MessageCodec, selection: dict[str, list[str] | None] | None = None, relative_to: float | None = None, j1939: J1939Context | None = None) -> None:
         self.codec = codec
         self.selection = selection or None
         self.relative_to = relative_to
+        self.j = j1939 or j1939_context(codec)
         self._range = compile_range_checks(codec)
-        self._fmt: dict[int, tuple[MessageDef, Formatter, str]] = {}
+        self._compiled: dict[str, Formatter] = {}
+        self._fmt: dict[int, tuple[MessageDef, Formatter, str, int] | None] = {}
+        self._version = self.j.book.version
         for fid, md in codec.by_id.items():
-            if self.selection is not None and md.name not in self.selection:
-                continue
-            sigs = None if self.selection is None else self.selection[md.name]
-            self._fmt[fid] = (md, compile_formatter(md, sigs), f"{md.name:<16}")
+            self._fmt[fid] = self._entry(fid, md, fid)
+
+    def _entry(self, fid: int, md: MessageDef, data_id: int) -> tuple[MessageDef, Formatter, str, int] | None:
+        if self.selection is not None and md.name not in self.selection:
+            return None
+        fmt = self._compiled.get(md.name)
+        if fmt is None:
+            fmt = self._compiled[md.name] = compile_formatter(md, None if self.selection is None else self.selection[md.name])
+        label = f"{md.name:<16}"
+        if self.j.book.active or fid != md.frame_id:
+            label += " " + self.j.book.label(fid & 0xFF)
+        return (md, fmt, label, data_id)
 
     def line(self, fr: Frame) -> str | None:
-        """The decode line of ``fr``, or None when the selection excludes it."""
+        """The decode line of ``fr`` (several lines when it completes a TP message), or None when
+        the selection excludes it."""
         ts, fid, ext, kind, dlc, data = fr
         t = ts - self.relative_to if self.relative_to is not None else ts
-        e = self._fmt.get(fid) if ext and kind == DATA else None
+        if ext and kind == DATA:
+            if self.j.book.version != self._version:
+                self._fmt.clear()
+                self._version = self.j.book.version
+            try:
+                e = self._fmt[fid]
+            except KeyError:
+                pgn = (fid >> 8) & 0x3FFFF
+                if pgn & 0xFF00 < 0xF000:
+                    pgn &= 0x3FF00
+                if pgn in J1939_PGNS:
+                    return self._j1939_line(t, ts, fid, pgn, data)
+                m = self.j.resolver.match(fid)
+                e = self._fmt[fid] = None if m is None else self._entry(fid, m.md, m.data_id)
+                if e is None and m is not None:
+                    return None  # a DBC message the selection excludes
+        else:
+            e = None
         if e is None:
             if self.selection is not None:
                 return None
@@ -157,20 +200,44 @@ class FrameFormatter:
                 return f"{t:.6f} {'ERROR FRAME':<16}"
             if kind == REMOTE:
                 return f"{t:.6f} {'REMOTE ' + ident:<16} dlc={dlc}"
-            if ext and fid in self.codec.by_id:  # excluded by nothing, but not a data frame: handled above
-                return None
             return f"{t:.6f} {'unknown ' + ident:<16} {data.hex(' ').upper()}"
-        md, fmt, label = e
+        md, fmt, label, data_id = e
         if dlc != md.dlc or len(data) != md.dlc:
             return f"{t:.6f} {label} {data.hex(' ').upper()} !wrong_dlc({dlc})"
         w = int.from_bytes(data, "little")
         text = fmt(w)
-        if md.protected and data[0] != e2e_crc(fid, data):
+        if md.protected and data[0] != e2e_crc(data_id, data):
             return f"{t:.6f} {label} {text} !bad_crc"
-        bad = self._range[fid](w)
+        bad = self._range[md.frame_id](w)
         if bad is not None:
             return f"{t:.6f} {label} {text} !out_of_range({bad})"
         return f"{t:.6f} {label} {text}"
+
+    def _j1939_line(self, t: float, ts: float, fid: int, pgn: int, data: bytes) -> str | None:
+        j = self.j
+        jid = parse_id(fid)
+        data = bytes(data)
+        label, text = describe(pgn, jid.sa, jid.da, data, j.project, j.book)  # before the claim is taken: the sender as it was
+        if pgn == PGN_ADDRESS_CLAIMED:
+            j.book.on_claim(jid.sa, data, ts, None)
+            j.book.findings.clear()  # check counts these; decode only prints
+        lines = [f"{t:.6f} {label:<16} {text}"]
+        if pgn in (PGN_TP_CM, PGN_TP_DT):
+            for ev in j.tp.feed(fid, data, ts, None):
+                te = ev.t_end if isinstance(ev, TpMessage) else ev.t
+                te = te - self.relative_to if self.relative_to is not None else te
+                if isinstance(ev, TpMessage):
+                    body = describe_message(ev.pgn, ev.sa, ev.da, ev.data, j.project, j.book)
+                    lab = PGN_LABELS.get(ev.pgn, f"PGN {ev.pgn}")
+                    to = "" if ev.da == 0xFF else f" da={ev.da}"
+                    lines.append(f"{te:.6f} {lab:<16} {j.book.label(ev.sa)}{to} via=TP.{ev.kind.upper()} size={len(ev.data)} {body}")
+                else:
+                    to = "" if ev.da == 0xFF else f" da={ev.da}"
+                    lines.append(f"{te:.6f} {'TP.drop':<16} {j.book.label(ev.sa)}{to} pgn={pgn_text(ev.pgn)} {ev.reason}: {ev.detail}")
+            j.tp.findings.clear()
+        if self.selection is not None:
+            return None
+        return "\n".join(lines)
 
 
 def write_lines(frames: Iterable[Frame], fmt: FrameFormatter, out: IO[str], limit: int | None = None) -> int:
@@ -183,7 +250,7 @@ def write_lines(frames: Iterable[Frame], fmt: FrameFormatter, out: IO[str], limi
         if s is None:
             continue
         buf.append(s)
-        n += 1
+        n += 1 if "\n" not in s else s.count("\n") + 1
         if len(buf) >= 4096:
             out.write("\n".join(buf))
             out.write("\n")
@@ -208,7 +275,8 @@ def write_table(
     """A signal table: one column per selected signal, one row per frame of a selected message.
 
     Each row holds the latest value of every column (sample and hold); cells
-    not received yet are empty.  Frames that fail DLC or CRC are skipped (they
+    not received yet are empty.  Messages match by PGN and sender as in :class:`FrameFormatter`
+    (a standard PGN only from the DBC's address, so one column holds one sender).  Frames that fail DLC or CRC are skipped (they
     would not be accepted by a receiver) - ``ess trace check`` reports them.
     """
     cols: list[tuple[str, str]] = []
@@ -218,7 +286,7 @@ def write_table(
     index = {c: i for i, c in enumerate(cols)}
     units = {c: codec.by_name[c[0]].signals[codec.by_name[c[0]].signal_names.index(c[1])].unit for c in cols}
     sdefs = {c: codec.by_name[c[0]].signals[codec.by_name[c[0]].signal_names.index(c[1])] for c in cols}
-    ids = {codec.by_name[m].frame_id: m for m in selection}
+    j = j1939_context(codec)
     heads = ["time_s"] + [f"{m}.{s}" + (f" [{units[(m, s)]}]" if units[(m, s)] else "") for m, s in cols]
     width = [max(12, len(h)) for h in heads]
     sep = "," if csv else " "
@@ -232,10 +300,16 @@ def write_table(
     cur = [""] * len(cols)
     n = 0
     for ts, fid, ext, kind, dlc, data in frames:
-        m = ids.get(fid) if ext and kind == DATA else None
-        if m is None:
+        if not ext or kind != DATA:
             continue
-        md = codec.by_name[m]
+        if (fid >> 16) & 0xFF == 0xEE:  # Address Claimed (PGN 60928): where the senders are now
+            j.book.on_claim(fid & 0xFF, bytes(data), ts, None)
+            continue
+        hit = j.resolver.match(fid)
+        if hit is None or hit.key != hit.md.name or hit.md.name not in selection:
+            continue  # not a selected message, or a standard PGN from another sender than the DBC's
+        m = hit.md.name
+        md = hit.md
         if len(data) != md.dlc or not codec.check_crc(md, data):
             continue
         vals = codec.decode_raw(md, data)
