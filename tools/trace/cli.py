@@ -29,7 +29,7 @@ from ess.messages import load_codec
 from ess.proc import raise_receive_buffer
 from tools.progress import Progress
 from tools.trace import io as trace_io
-from tools.trace.busload import format_busload, format_nominal, measure_bus_load, nominal_bus_load
+from tools.trace.busload import format_busload, format_nominal, measure_bus_load, nominal_bus_load, nominal_j1939_load
 from tools.trace.check import KINDS, CheckLimits, TraceChecker, format_report
 from tools.trace.decode import FrameFormatter, resolve_filters, write_lines, write_table
 
@@ -267,14 +267,14 @@ def _check(args: argparse.Namespace) -> int:
     codec = _codec(args)
     per_kind = _parse_max(args.max)
     try:
-        limits = CheckLimits(args.lost_after_periods, args.stale_after_periods, args.early_below_periods)
+        limits = CheckLimits(args.lost_after_periods, args.stale_after_periods, args.early_below_periods, args.bam_spacing_tolerance_ms / 1e3)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     rep = TraceChecker(codec, limits).feed_all(_frames(args.trace, progress=not args.no_progress))
     if rep.frames == 0:
         raise TraceError(f"{_name(args.trace)}: empty trace (no frame): nothing to check")
-    if not any(st.frames for st in rep.messages.values()):
-        raise TraceError(f"{_name(args.trace)}: no frame of the DBC's message set among {rep.frames} frame(s): nothing to check")
+    if not any(st.frames for st in rep.messages.values()) and not rep.j1939.get("frames"):
+        raise TraceError(f"{_name(args.trace)}: no frame of the DBC's message set and no J1939 frame among {rep.frames} frame(s): nothing to check")
     if args.json:
         print(finite_json(rep.to_json(args.list)))
     else:
@@ -320,6 +320,13 @@ def _busload(args: argparse.Namespace) -> int:
         raise UserError(f"{opt} {bitrate} outside 10000..1000000")
     if args.dbc_nominal:
         nom = nominal_bus_load(codec, bitrate)
+        if args.j1939_requests_per_s < 0:
+            raise UserError(f"--j1939-requests-per-s {args.j1939_requests_per_s} must be >= 0")
+        if not args.no_j1939:
+            from ess.j1939.params import load_j1939
+
+            nom["j1939"] = nominal_j1939_load(load_j1939(), bitrate, args.j1939_requests_per_s)
+            nom["bus_total_pct"] = nom["total_pct"] + nom["j1939"]["total_pct"]
         print(finite_json(nom) if args.json else format_nominal(nom))
         return 0
     if not args.trace:
@@ -442,6 +449,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--lost-after-periods", type=float, default=1.5, help="a gap longer than this many periods lost frames (default 1.5)")
     c.add_argument("--stale-after-periods", type=float, default=3.0, help="a gap longer than this many periods is stale (default 3)")
     c.add_argument("--early-below-periods", type=float, default=0.5, help="a frame sooner than this many periods is early (default 0.5; 0 off)")
+    c.add_argument("--bam-spacing-tolerance-ms", type=float, default=1.0, help="accepted deviation from J1939-21's 50..200 ms BAM packet spacing (default 1 ms: a recorder's receive-time jitter)")
     c.add_argument("--json", action="store_true", help="JSON report")
     c.add_argument("--list", type=int, default=50, help="list at most N faults (default 50)")
     c.set_defaults(func=_check)
@@ -459,7 +467,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("-b", "--bitrate", type=int, default=500_000, help="bit rate in bit/s (default 500000, J1939-14)")
     b.add_argument("--bitrate-bps", type=int, help=argparse.SUPPRESS)  # the old name, kept as an alias
     b.add_argument("--window-ms", type=float, default=100.0, help="sliding window of the peak (default 100 ms)")
-    b.add_argument("--dbc-nominal", action="store_true", help="load of the DBC message set at its cycle times")
+    b.add_argument("--dbc-nominal", action="store_true", help="load of the DBC message set at its cycle times, plus the J1939 traffic of config/j1939.toml (worst case: every DTC active)")
+    b.add_argument("--j1939-requests-per-s", type=float, default=1.0, help="with --dbc-nominal: requests a second to each node for each answered PGN (default 1)")
+    b.add_argument("--no-j1939", action="store_true", help="with --dbc-nominal: the DBC message set only")
     b.add_argument("--json", action="store_true", help="JSON output")
     b.set_defaults(func=_busload)
 

@@ -151,3 +151,76 @@ def synth_frames_fast(codec: MessageCodec, duration_s: float, t0: float = 1_700_
         data = tables[name][k & 1023]
         yield (t0 + t_rel, md.frame_id, True, DATA, len(data), data)
         heapq.heappush(heap, ((k + 1) * md.cycle_time_s + (t_rel - t_nom), o, name, k + 1))
+
+
+def synth_j1939(
+    duration_s: float,
+    t0: float = 1_700_000_000.0,
+    faults: dict[str, set[str]] | None = None,
+    requests_per_s: float = 0.0,
+    requester_sa: int = 249,
+) -> list[Frame]:
+    """The J1939 traffic of both nodes' stacks (:mod:`ess.j1939`) on a lockstep bus at the control
+    period: address claims at ``t0``, DM1 once a second and on change (TP.BAM for more than one
+    DTC), and, with ``requests_per_s``, the answers to a tool at ``requester_sa`` that requests
+    Address Claimed, SOFT, CI, DM1 and DM2 from each node that often (the tool claims its address
+    first, with the NAME of an off-board diagnostic tool: J1939-81 function 129 in industry group 0,
+    address 249 = Off-board Diagnostic-Service Tool #1).  ``faults`` = {"supervisor":
+    fault names, "plant": ...} present from the start (default: every DTC of both tables).
+
+    The frames are the stacks' own, with their own timing; merge them with :func:`synth_messages`
+    for a trace of the whole bus (``python -m tools.trace.synth``)."""
+    from ess.j1939.address import address_claimed_frame, request_frame
+    from ess.j1939.name import Name
+    from ess.j1939.ids import PGN_ADDRESS_CLAIMED, PGN_CI, PGN_DM1, PGN_DM2, PGN_SOFT
+    from ess.j1939.lockstep import STEP_S, Bus, params, stack
+
+    p = params()
+    sup, plant = stack(p, "supervisor"), stack(p, "plant")
+    bus = Bus(sup, plant)
+    bus.start()
+    if requests_per_s > 0:
+        tool = Name(True, 0, 0, 0, 129, 0, 0, 2047, 3)
+        bus.put([address_claimed_frame(tool, requester_sa)], "tool")
+    faults = faults if faults is not None else {"supervisor": set(p.dtc_table("supervisor")), "plant": set(p.dtc_table("plant"))}
+    sup.set_faults(set(faults.get("supervisor", ())), 0.0)
+    plant.set_faults(set(faults.get("plant", ())), 0.0)
+    asks = (PGN_ADDRESS_CLAIMED, PGN_SOFT, PGN_CI, PGN_DM1, PGN_DM2)
+    next_req = 0.5 if requests_per_s > 0 else float("inf")  # after the claims stand
+    k = 0
+    steps = round(duration_s / STEP_S)
+    for _ in range(steps):
+        bus.run(STEP_S)
+        if bus.t >= next_req - 1e-12:
+            # one request each step, in turn, so they spread over the second as a tool's would
+            node = (sup, plant)[k % 2]
+            pgn = asks[(k // 2) % len(asks)]
+            bus.put([request_frame(pgn, requester_sa, node.source_address)], "tool")
+            k += 1
+            next_req += 1.0 / (requests_per_s * 2 * len(asks))
+    return [(t0 + t, f.can_id, True, DATA, len(f.data), f.data) for t, _who, f in bus.log if t < duration_s]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m tools.trace.synth OUT [--duration-s S] [--j1939] [--requests-per-s R]``: a synthetic trace."""
+    import argparse
+
+    from ess.messages import load_codec
+    from tools.trace import io as trace_io
+
+    ap = argparse.ArgumentParser(prog="python -m tools.trace.synth", description=main.__doc__)
+    ap.add_argument("out", help="trace file (.log/.asc/.blf/.mf4)")
+    ap.add_argument("--duration-s", type=float, default=10.0)
+    ap.add_argument("--j1939", action="store_true", help="add both stacks' J1939 traffic, every DTC active")
+    ap.add_argument("--requests-per-s", type=float, default=0.0, help="with --j1939: a tool's requests for each answered PGN, per node and second")
+    a = ap.parse_args(argv)
+    frames = [trace_io.message_to_frame(m) for m in synth_messages(load_codec(), a.duration_s)]
+    if a.j1939:
+        frames = sorted(frames + synth_j1939(a.duration_s, requests_per_s=a.requests_per_s), key=lambda f: f[0])
+    trace_io.write_messages(a.out, (trace_io.frame_to_message(f) for f in frames))
+    print(f"wrote {a.out}: {len(frames)} frames over {a.duration_s:g} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
