@@ -154,7 +154,6 @@ class FrameFormatter:
         self._range = compile_range_checks(codec)
         self._compiled: dict[str, Formatter] = {}
         self._fmt: dict[int, tuple[MessageDef, Formatter, str, int] | None] = {}
-        self._version = self.j.book.version
         for fid, md in codec.by_id.items():
             self._fmt[fid] = self._entry(fid, md, fid)
 
@@ -175,9 +174,6 @@ class FrameFormatter:
         ts, fid, ext, kind, dlc, data = fr
         t = ts - self.relative_to if self.relative_to is not None else ts
         if ext and kind == DATA:
-            if self.j.book.version != self._version:
-                self._fmt.clear()
-                self._version = self.j.book.version
             try:
                 e = self._fmt[fid]
             except KeyError:
@@ -221,6 +217,7 @@ class FrameFormatter:
         if pgn == PGN_ADDRESS_CLAIMED:
             j.book.on_claim(jid.sa, data, ts, None)
             j.book.findings.clear()  # check counts these; decode only prints
+            self._fmt.clear()  # senders moved: every identifier is matched again (claims change only here)
         lines = [f"{t:.6f} {label:<16} {text}"]
         if pgn in (PGN_TP_CM, PGN_TP_DT):
             for ev in j.tp.feed(fid, data, ts, None):

@@ -25,7 +25,8 @@ import numpy as np
 
 from ess.errors import TraceError
 from ess.messages import MessageCodec, SignalDef
-from tools.trace.io import DATA, Frame
+from tools.trace.io import Frame
+from tools.trace.j1939 import dbc_frames
 
 
 def _conversion(sd: SignalDef) -> dict[str, Any] | None:
@@ -50,15 +51,15 @@ def export_mf4(frames: Iterable[Frame], codec: MessageCodec, out: str | Path, se
     from asammdf import MDF, Signal
 
     names = list(selection) if selection else [md.name for md in codec.by_name.values()]
-    by_id = {codec.by_name[m].frame_id: m for m in names}
+    wanted_names = set(names)
     ts: dict[str, list[float]] = {m: [] for m in names}
     raws: dict[str, list[dict[str, Any]]] = {m: [] for m in names}
     t0: float | None = None
-    for t, fid, ext, kind, _dlc, data in frames:
-        m = by_id.get(fid) if ext and kind == DATA else None
-        if m is None:
+    for fr, md in dbc_frames(frames, codec):  # by PGN and sender, following the address claims (J1939)
+        m = md.name
+        if m not in wanted_names:
             continue
-        md = codec.by_name[m]
+        t, data = fr[0], fr[5]
         if len(data) != md.dlc or not codec.check_crc(md, data):
             continue
         if t0 is None:

@@ -27,7 +27,7 @@ Pure: frames, times and frame numbers in; findings and text out.  Nothing reads 
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -40,10 +40,11 @@ from ess.j1939.name import Name
 from ess.j1939.params import STANDARD_SPNS, J1939Params, load_j1939
 from ess.j1939.tp import CM_ABORT, CM_BAM, CM_CTS, CM_EOMA, CM_RTS, TpDrop, TpMessage, TpReceiver, TpTimes
 from ess.messages import MessageCodec, MessageDef
+from tools.trace.io import DATA, Frame
 
 __all__ = [
     "PGN_LABELS", "J1939_PGNS", "T4_S", "BAM_SPACING_MIN_S", "BAM_SPACING_MAX_S", "is_proprietary",
-    "Finding", "Project", "AddressBook", "Match", "Resolver", "TpWatch", "describe", "describe_message",
+    "Finding", "Project", "AddressBook", "Match", "Resolver", "TpWatch", "describe", "describe_message", "dbc_frames",
 ]
 
 #: Names of the J1939 PGNs the trace tools decode themselves (not DBC messages).
@@ -538,3 +539,22 @@ class J1939Context:
 
 def context(codec: MessageCodec, params: J1939Params | None = None) -> J1939Context:
     return J1939Context(codec, Project(codec, params))
+
+
+def dbc_frames(frames: Iterable[Frame], codec: MessageCodec, ctx: J1939Context | None = None) -> Iterator[tuple[Frame, MessageDef]]:
+    """The frames of DBC messages from their DBC sender, each with its message: matched by PGN,
+    following the address claims (a proprietary message from where its node claimed, a standard
+    PGN only from the DBC's address, so one series holds one sender) - for plot, export and the
+    decode table.  The CRC of a protected message is the codec's (over the nominal identifier)."""
+    j = ctx or context(codec)
+    match = j.resolver.match
+    for fr in frames:
+        fid = fr[1]
+        if not fr[2] or fr[3] != DATA:
+            continue
+        if (fid >> 16) & 0xFF == 0xEE:  # Address Claimed (PGN 60928): where the senders are now
+            j.book.on_claim(fid & 0xFF, bytes(fr[5]), fr[0], None)
+            continue
+        m = match(fid)
+        if m is not None and m.key == m.md.name:
+            yield fr, m.md

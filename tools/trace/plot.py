@@ -7,7 +7,8 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from ess.messages import MessageCodec
-from tools.trace.io import DATA, Frame
+from tools.trace.io import Frame
+from tools.trace.j1939 import dbc_frames
 
 log = logging.getLogger(__name__)
 
@@ -24,23 +25,22 @@ def collect_series(
     left out of their series.  Returns ``({(msg, sig): (times, values)},
     [(time, EssState raw)])``.
     """
-    want: dict[int, list[tuple[str, str]]] = {}
+    want: dict[str, list[tuple[str, str]]] = {}
     for m, s in signals:
-        want.setdefault(codec.by_name[m].frame_id, []).append((m, s))
-    state_md = codec.by_name.get(STATE_MESSAGE)
-    state_id = state_md.frame_id if state_md is not None else -1
+        want.setdefault(m, []).append((m, s))
     series: dict[tuple[str, str], tuple[list[float], list[float]]] = {k: ([], []) for k in signals}
     states: list[tuple[float, int]] = []
-    for ts, fid, ext, kind, dlc, data in frames:
-        if kind != DATA or not ext or (fid not in want and fid != state_id):
+    for fr, md in dbc_frames(frames, codec):  # by PGN and sender, following the address claims (J1939)
+        name = md.name
+        if name not in want and name != STATE_MESSAGE:
             continue
-        md = codec.by_id[fid]
+        ts, data = fr[0], fr[5]
         if len(data) != md.dlc or not codec.check_crc(md, data):
             continue
         vals = codec.decode_raw(md, data)
-        if fid == state_id and vals.get(STATE_SIGNAL) is not None:
+        if name == STATE_MESSAGE and vals.get(STATE_SIGNAL) is not None:
             states.append((ts, int(vals[STATE_SIGNAL])))  # type: ignore[arg-type]
-        for key in want.get(fid, ()):
+        for key in want.get(name, ()):
             v = vals[key[1]]
             if v is not None:
                 series[key][0].append(ts)
