@@ -260,6 +260,24 @@ def test_proprietary_messages_follow_the_supervisors_claim_and_keep_the_nominal_
     assert f[5][0] == e2e_crc(CODEC.by_name["SUP_ESS_STATUS"].frame_id, f[5]) != e2e_crc(f[1], f[5])
 
 
+def test_table_plot_and_export_frames_follow_the_claims() -> None:
+    """The decode table (and plot/export, through dbc_frames) take a moved sender's frames as its
+    message, and a standard PGN only from the DBC's address (one column, one sender)."""
+    from tools.trace.decode import write_table
+    from tools.trace.j1939 import dbc_frames
+
+    sup = P.supervisor.name.name()
+    st = _dbc(("SUP_ESS_STATUS",), 1.0)
+    moved = [(f[0], with_source(f[1], 130) if f[0] >= T0 + 0.5 else f[1], *f[2:]) for f in st]
+    eec1_other = [(f[0] + 0.001, with_source(f[1], 3), *f[2:]) for f in _dbc(("EEC1",), 0.1)]
+    claim = (T0 + 0.45, address_claimed_frame(sup, 130).can_id, True, DATA, 8, sup.to_bytes())
+    fr = sorted(moved + eec1_other + [claim], key=lambda f: f[0])
+    assert [md.name for _f, md in dbc_frames(fr, CODEC)] == ["SUP_ESS_STATUS"] * 10
+    out = io.StringIO()
+    assert write_table(fr, CODEC, {"SUP_ESS_STATUS": ["EssState"], "EEC1": ["EngineSpeed"]}, out, csv=True) == 10
+    assert all(row.split(",")[2] == "" for row in out.getvalue().splitlines()[1:])  # EEC1 from 3 is not the DBC's EEC1
+
+
 def test_standard_pgn_from_another_address_decodes_under_its_sender() -> None:
     eec1 = _dbc(("EEC1",), 0.2)
     other = [(f[0] + 0.001, with_source(f[1], 3), *f[2:]) for f in eec1]  # a second engine controller at 3
