@@ -12,6 +12,8 @@ import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ess.e2e import e2e_crc
 from ess.j1939.address import address_claimed_frame, request_frame
@@ -22,9 +24,10 @@ from ess.j1939.tp import CM_CTS, CM_EOMA, CM_RTS, bam_frames
 from ess.messages import load_codec
 from tools.trace import io as trace_io
 from tools.trace.busload import measure_bus_load, nominal_bus_load, nominal_j1939_load
-from tools.trace.check import TraceChecker
+from tools.trace.check import KINDS, TraceChecker
 from tools.trace.decode import FrameFormatter, write_lines
 from tools.trace.io import DATA
+from tools.trace.j1939 import J1939_PGNS
 from tools.trace.synth import synth_j1939, synth_messages
 
 CODEC = load_codec()
@@ -374,3 +377,29 @@ def test_cli_check_json_and_exit_code_on_a_j1939_trace(tmp_path: Path) -> None:
     assert r.returncode == 5 and "1 faults > --max-faults 0" in r.stderr
     r = subprocess.run([sys.executable, "-m", "ess.cli", "trace", "busload", "--dbc-nominal"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and "bus total (DBC + J1939)" in r.stdout
+
+
+# --------------------------------------------------------------------------- hostile input
+
+_frame = st.tuples(
+    st.sampled_from(sorted(J1939_PGNS | {0xFF20, 0xF004})),
+    st.sampled_from([0, 3, 39, 128, 254, 255]),
+    st.sampled_from([0, 39, 255]),
+    st.binary(min_size=0, max_size=8),
+    st.floats(0.0, 0.3),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(_frame, min_size=1, max_size=40))
+def test_random_j1939_frames_never_crash_check_or_decode(frames: list[tuple[int, int, int, bytes, float]]) -> None:
+    t = T0
+    fr = []
+    for pgn, sa, da, data, dt in frames:
+        t += dt
+        can_id = make_id(6, pgn, sa, da if pgn & 0xFF00 < 0xF000 else 255)
+        fr.append((t, can_id, True, DATA, len(data), data))
+    rep = check(fr)
+    assert rep.frames == len(fr)
+    assert all(f.kind in KINDS for f in rep.faults)
+    assert len(decoded(fr)) >= len(fr)
