@@ -431,7 +431,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     ex.add_argument("-s", "--signal", action="append", help="only this signal (Sig or MSG.Sig); repeatable")
     ex.set_defaults(func=_export)
 
-    d = tsub.add_parser("decode", help="print frames decoded with the DBC")
+    d = tsub.add_parser("decode", help="print frames decoded with the DBC (by PGN and sender) and J1939: claims, requests, ACK/NACK, TP sessions, DM1/DM2 with DTC names")
     common(d)
     d.add_argument("-m", "--message", action="append", help="only this message (name or 0x id); repeatable")
     d.add_argument("-s", "--signal", action="append", help="only this signal (Sig or MSG.Sig); repeatable")
@@ -442,7 +442,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.add_argument("-o", "--output", help="write to a file instead of stdout")
     d.set_defaults(func=_decode)
 
-    c = tsub.add_parser("check", help="counter/CRC/DLC faults, lost frames, stale periods, unknown ids, range; CI exit code")
+    c = tsub.add_parser("check", help="counter/CRC/DLC faults, lost frames, stale periods, unknown ids, range, J1939 TP and address-claim faults; CI exit code")
     common(c)
     c.add_argument("--max-faults", type=int, default=0, help="exit 5 when more faults than this (default 0); -1 never")
     c.add_argument("--max", action="append", metavar="KIND=N", help=f"exit 5 when more than N faults of KIND ({', '.join(KINDS)})")

@@ -8,7 +8,12 @@ Values are physical (scale and offset applied) with as many decimals as the
 signal's scale has, value-table signals print their name (``EssState=STOPPED``),
 J1939 "not available" prints ``NA``.  Frames the receive path would reject
 carry a flag (``!bad_crc``, ``!wrong_dlc``, ``!out_of_range(Signal)``); unknown
-identifiers print their hex payload.
+identifiers print their hex payload.  Messages match the DBC by J1939 PGN and
+sender, and J1939's own PGNs print decoded (:class:`FrameFormatter`,
+:mod:`tools.trace.j1939`)::
+
+    1700000000.000000 AddressClaimed   sa=39 NAME=0xA0008000FFE00002(SUPERVISOR) aac=1 ig=2 ... id=2
+    1700000000.350000 DM1              sa=39(SUPERVISOR) via=TP.BAM size=18 lamps=amber_warning dtcs=4: SPN=520192 FMI=31 OC=1 "Starter lockout: ..."; ...
 
 A 1-hour trace has millions of frames, too many to print through cantools'
 per-signal decoding (``ess bench trace`` times it), so the formatter of
