@@ -31,6 +31,7 @@ from ess.e2e import compile_e2e_crc, e2e_crc
 
 CRC_SIGNAL = "Crc"
 COUNTER_SIGNAL = "Counter"
+_NEVER = object()  # equal to no value: the generated encoders' "nothing encoded yet"
 
 
 class EncodeError(ValueError):
@@ -226,58 +227,107 @@ class MessageCodec:
 
         Generated as straight-line Python (one statement per signal, constants inlined): the
         control loop encodes two frames every control period, and a loop over the plan is
-        several times slower than this."""
+        several times slower than this.
+
+        Each signal remembers the last value it encoded and that value's bits, as one tuple (one
+        list slot, replaced whole: a thread that encodes the same message sees either the old or
+        the new pair, never half of each).  A value equal to the remembered one (``==``: the
+        same number, whatever its type, so the same float, the same raw value and the same
+        range check) reuses the bits; most signals of a frame repeat from one frame to the next
+        (the operator's controls, the ESS status flags, a stopped engine's readings)."""
         md, sigs = self._enc[name]
         lines = [f"def enc(values, counter):", f"    if len(values) != {sum(1 for t in sigs if t[3] == 0)}: return None"]
         if md.protected:
             lines.append("    if counter is None: return None")
         lines.append(f"    word = {self._fill[name]}")
         lines.append("    try:")
+        slot = 0
         for sname, start, mask, kind, sd in sigs:
             if kind == 1:
                 continue
             if kind == 2:
                 lines.append(f"        word |= (counter & 0xF & {mask}) << {start}")
                 continue
-            lines.append(f"        v = float(values[{sname!r}])")
-            lines.append(f"        if not ({sd.enc_lo!r} <= v <= {sd.enc_hi!r}): return None")
-            lines.append(f"        raw = round((v - {sd.offset!r}) / {sd.scale!r})")
-            lines.append(f"        raw = {sd.raw_lo} if raw < {sd.raw_lo} else {sd.raw_hi} if raw > {sd.raw_hi} else raw")
-            lines.append(f"        word |= (raw & {mask}) << {start}")
+            lines.append(f"        v = values[{sname!r}]")
+            lines.append(f"        m = _M[{slot}]")
+            lines.append("        if v == m[0]:")
+            lines.append("            word |= m[1]")
+            lines.append("        else:")
+            lines.append("            f = float(v)")
+            lines.append(f"            if not ({sd.enc_lo!r} <= f <= {sd.enc_hi!r}): return None")
+            lines.append(f"            raw = round((f - {sd.offset!r}) / {sd.scale!r})")
+            lines.append(f"            raw = {sd.raw_lo} if raw < {sd.raw_lo} else {sd.raw_hi} if raw > {sd.raw_hi} else raw")
+            lines.append(f"            bits = (raw & {mask}) << {start}")
+            lines.append(f"            _M[{slot}] = (f, bits)")
+            lines.append("            word |= bits")
+            slot += 1
         lines.append("    except (KeyError, TypeError, ValueError):")
         lines.append("        return None")
         if md.protected:
             lines.append("    word |= _crc(word)  # byte 0 (no other signal there)")
         lines.append(f"    return word.to_bytes({md.dlc}, 'little')")
-        ns: dict[str, Any] = {"_crc": self._crc_fast.get(name)}
+        ns: dict[str, Any] = {"_crc": self._crc_fast.get(name), "_M": [(_NEVER, 0)] * slot}
         exec("\n".join(lines), ns)  # noqa: S102 - generated from the DBC plans above, no outside text
         return ns["enc"]
 
     def _compile_decoder(self, name: str) -> Callable[[int], tuple[dict[str, float | int | None], str | None]]:
         """A function ``(payload word) -> (physical values, first implausible signal or None)``
         for message ``name``: the loops of :meth:`decode_raw` and :meth:`implausible_signal`
-        unrolled, constants inlined (same results; tests/ess/test_messages.py)."""
+        unrolled, constants inlined (same results; tests/ess/test_messages.py).
+
+        It remembers its last payload with the ``Crc`` and ``Counter`` bits masked out, and that
+        payload's values and verdict (one tuple in one slot, replaced whole).  A payload equal to
+        it there - the same bits, so the same values and the same range checks - gets a copy of
+        those values with its own ``Crc`` and ``Counter`` decoded and checked as always (when
+        either is out of its DBC range the whole payload is decoded afresh).  The status and
+        operator frames repeat their content most of the time (only the counter and the CRC
+        move); the caller keeps the returned dict, never the remembered one."""
         md = self.by_name[name]
         na_ok = not md.protected
-        lines = ["def dec(word):", "    out = {}", "    bad = None"]
+        volatile = (CRC_SIGNAL, COUNTER_SIGNAL) if md.protected else ()
+        keep = (1 << (8 * md.dlc)) - 1
+        for sd in md.signals:
+            if sd.name in volatile:
+                keep &= ~(sd.mask << sd.start)
+
+        def body(sname: str, start: int, mask: int, signed_bit: int, scale: float, offset: float, as_int: bool, sd: SignalDef, bad: str) -> list[str]:
+            b = []
+            if signed_bit:
+                b.append(f"raw -= {signed_bit << 1} if raw & {signed_bit} else 0")
+            conv = f"raw * {scale!r} + {offset!r}"
+            b.append(f"v = int({conv})" if as_int else f"v = {conv}")
+            b.append(f"out[{sname!r}] = v")
+            b.append(f"if {bad} is None and not ({sd.enc_lo!r} <= v <= {sd.enc_hi!r}): {bad} = {sname!r}")
+            return b
+
+        lines = ["def dec(word):", f"    key = word & {keep}", "    m = _M[0]"]
+        if volatile:
+            lines.append("    if key == m[0]:")
+            lines.append("        out = m[1].copy()")
+            lines.append("        vbad = None")
+            for (sname, start, mask, signed_bit, scale, offset, as_int, na), sd in zip(self._dec[name], md.signals):
+                if sname in volatile:
+                    lines.append(f"        raw = (word >> {start}) & {mask}")
+                    lines.extend("        " + x for x in body(sname, start, mask, signed_bit, scale, offset, as_int, sd, "vbad"))
+            lines.append("        if vbad is None:")
+            lines.append("            return out, m[2]")
+        else:
+            lines.append("    if key == m[0]:")
+            lines.append("        return m[1].copy(), m[2]")
+        lines += ["    out = {}", "    bad = None"]
         for (sname, start, mask, signed_bit, scale, offset, as_int, na), sd in zip(self._dec[name], md.signals):
             lines.append(f"    raw = (word >> {start}) & {mask}")
-            body = []
-            if signed_bit:
-                body.append(f"raw -= {signed_bit << 1} if raw & {signed_bit} else 0")
-            conv = f"raw * {scale!r} + {offset!r}"
-            body.append(f"v = int({conv})" if as_int else f"v = {conv}")
-            body.append(f"out[{sname!r}] = v")
-            body.append(f"if bad is None and not ({sd.enc_lo!r} <= v <= {sd.enc_hi!r}): bad = {sname!r}")
+            b = body(sname, start, mask, signed_bit, scale, offset, as_int, sd, "bad")
             if na and na_ok:
                 lines.append(f"    if raw == {mask}:")
                 lines.append(f"        out[{sname!r}] = None")
                 lines.append("    else:")
-                lines.extend("        " + b for b in body)
+                lines.extend("        " + x for x in b)
             else:
-                lines.extend("    " + b for b in body)
+                lines.extend("    " + x for x in b)
+        lines.append("    _M[0] = (key, out.copy(), bad)")
         lines.append("    return out, bad")
-        ns: dict[str, Any] = {}
+        ns: dict[str, Any] = {"_M": [(None, {}, None)]}
         exec("\n".join(lines), ns)  # noqa: S102 - generated from the DBC plans above, no outside text
         return ns["dec"]
 

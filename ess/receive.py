@@ -50,14 +50,14 @@ from __future__ import annotations
 import logging
 import math
 from collections import Counter as _Counter
-from collections import deque
+from collections import OrderedDict, deque
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import can
 
-from ess import paths
+from ess import frozen, paths
 from ess.config import load, param
 from ess.messages import COUNTER_SIGNAL, MessageCodec
 
@@ -186,7 +186,9 @@ class Receiver:
         self.own_sender = own_sender
         own = {md.frame_id: md.name for md in codec.by_name.values() if own_sender is not None and md.sender == own_sender}
         self._own: dict[int, str] = own
-        self._sent: dict[int, dict[bytes, int]] = {fid: {} for fid in own}  # payload -> sends not yet echoed (insertion order)
+        # payload -> sends not yet echoed, oldest first (an OrderedDict: forgetting the oldest is O(1);
+        # deleting a dict's first key and reading it again is a scan over the deleted slots)
+        self._sent: dict[int, OrderedDict[bytes, int]] = {fid: OrderedDict() for fid in own}
         self.own_echoes = 0
         self.conflicts: _Counter[str] = _Counter()
         self.last_conflict_t: float | None = None
@@ -237,7 +239,7 @@ class Receiver:
                 data = bytes(f.data)
                 q[data] = q.get(data, 0) + 1
                 if len(q) > ECHO_MEMORY:
-                    del q[next(iter(q))]  # the oldest
+                    q.popitem(last=False)  # the oldest
 
     def conflict(self, now: float) -> bool:
         """An identifier conflict on a protected message was seen within ``id_conflict_hold_s`` before ``now``."""
@@ -342,7 +344,7 @@ class Receiver:
     def _reject(self, reason: str, frame_id: int, ts: float, name: str | None, detail: str = "") -> Rejected:
         self.rejected[(name or f"0x{frame_id:X}", reason)] += 1
         log.debug("rejected frame 0x%X (%s): %s %s", frame_id, name, reason, detail)
-        return Rejected(reason, frame_id, ts, name, detail)
+        return frozen.build(Rejected, {"reason": reason, "frame_id": frame_id, "timestamp": ts, "name": name, "detail": detail})
 
     def receive(self, msg: can.Message, now: float | None = None) -> Decoded | Rejected | None:
         """Check and decode one frame.  Never raises for any frame content.
@@ -413,7 +415,7 @@ class Receiver:
         elif bad is not None:
             return self._reject("implausible", fid, ts, name, f"{bad} = {values[bad]}")
         self.accepted[name] += 1
-        return Decoded(name, ts, values)
+        return frozen.build(Decoded, {"name": name, "timestamp": ts, "signals": values})  # every field, in order
 
 
 _NOTHING_STALE: frozenset[str] = frozenset()

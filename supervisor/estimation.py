@@ -307,26 +307,37 @@ class SocEstimator:
         V       = OCV(SoC) - R0 I - V1
 
     The state transition is linear (exact discretisation with the current held
-    over the interval), the measurement is nonlinear through the OCV map.  The
-    EKF step runs on filterpy's ``KalmanFilter`` with the measurement linearised
-    at the prediction: ``H = dh/dx`` there and ``z' = z - h(x) + H x``, so the
-    innovation is ``z - h(x)`` - the EKF update exactly.  (filterpy's
-    ``ExtendedKalmanFilter.update`` computes the same with ``scipy.linalg.inv``
-    and a ``deepcopy`` of z, several times slower.)
+    over the interval: ``F = diag(1, a)``, ``a = exp(-dt / tau)``), the measurement
+    is nonlinear through the OCV map, linearised at the prediction (``H = [dOCV/dSoC, -1]``).
+    The filter is filterpy's ``KalmanFilter.predict`` / ``update`` (Joseph form) written out
+    for these two states in plain floats - the same equations term by term, without the 2x2
+    numpy arrays, copies and the ``deepcopy`` of z that made it a tenth of the control loop
+    (docs/PERFORMANCE.md section 3).  ``tests/supervisor/test_ctrl_estimation.py`` checks it
+    against filterpy's own filter on the same samples (equal to round-off, 1e-12 relative).
     """
 
     def __init__(self, battery: BatteryModel, settings: SocEstimatorSettings) -> None:
         self.b = battery
         self.s = settings
-        self.ekf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
-        self.ekf.inv = _inv_small
-        self.ekf.x = np.array([settings.initial_soc, 0.0])
-        self.ekf.P = np.diag([settings.initial_soc_std**2, 0.05**2])
-        self.ekf.R = np.array([[settings.voltage_noise_std_V**2]])
+        self._x0, self._x1 = float(settings.initial_soc), 0.0  # SoC, V1 [V]
+        # covariance P (symmetric, kept as its four entries as the filter computes them)
+        self._p00, self._p01, self._p10, self._p11 = float(settings.initial_soc_std) ** 2, 0.0, 0.0, 0.05**2
+        self._r = float(settings.voltage_noise_std_V) ** 2
         self._t: float | None = None
         self._i_last = 0.0
         self._dt_cached = math.nan
+        self._a = self._b0 = self._b1 = self._q0 = self._q1 = 0.0
         self.initialised_from_ocv = False  # True once the first sample was a rested OCV (key-on)
+
+    @property
+    def x(self) -> tuple[float, float]:
+        """The state [SoC, V1]."""
+        return (self._x0, self._x1)
+
+    @property
+    def P(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """The state covariance."""
+        return ((self._p00, self._p01), (self._p10, self._p11))
 
     def _init_from_rest(self, current_A: float, voltage_V: float) -> bool:
         """Key-on: a first sample with the battery at rest (0 <= I <= rest_current_max_A: the key-on loads, no
@@ -335,33 +346,56 @@ class SocEstimator:
         if not (math.isfinite(current_A) and math.isfinite(voltage_V)) or not 0.0 <= current_A <= self.s.rest_current_max_A:
             return False
         soc_ocv = soc_from_ocv(self.b, voltage_V + self.b.internal_resistance_ohm * current_A)
-        w_ocv, w_prior = 1.0 / self.s.rest_ocv_soc_std**2, 1.0 / float(self.ekf.P[0, 0])
-        self.ekf.x = np.array([(w_ocv * soc_ocv + w_prior * float(self.ekf.x[0])) / (w_ocv + w_prior), 0.0])
-        self.ekf.P[0, 0] = 1.0 / (w_ocv + w_prior)
+        w_ocv, w_prior = 1.0 / self.s.rest_ocv_soc_std**2, 1.0 / self._p00
+        self._x0, self._x1 = (w_ocv * soc_ocv + w_prior * self._x0) / (w_ocv + w_prior), 0.0
+        self._p00 = 1.0 / (w_ocv + w_prior)
         self.initialised_from_ocv = True
         return True
 
-    def _hx(self, x: np.ndarray, current_A: float) -> float:
-        return ocv_V(self.b, float(x[0])) - self.b.internal_resistance_ohm * current_A - float(x[1])
+    def _predict(self, u: float) -> None:
+        """``x = F x + B u``, ``P = F P F' + Q`` with ``F = diag(1, a)``, ``Q = diag(q0, q1)``."""
+        a = self._a
+        self._x0 = self._x0 + self._b0 * u
+        self._x1 = a * self._x1 + self._b1 * u
+        p00, p01, p10, p11 = self._p00, self._p01, self._p10, self._p11
+        self._p00 = p00 + self._q0
+        self._p01 = p01 * a
+        self._p10 = a * p10
+        self._p11 = (a * p11) * a + self._q1
 
-    def _hj(self, x: np.ndarray) -> np.ndarray:
-        return np.array([[docv_dsoc_V(self.b, float(x[0])), -1.0]])
+    def _update(self, y: float, h0: float) -> None:
+        """Measurement update with innovation ``y`` and ``H = [h0, -1]`` (Joseph form, as filterpy)."""
+        p00, p01, p10, p11, r = self._p00, self._p01, self._p10, self._p11, self._r
+        pht0 = p00 * h0 - p01  # P H'
+        pht1 = p10 * h0 - p11
+        si = 1.0 / (h0 * pht0 - pht1 + r)  # S = H P H' + R
+        k0, k1 = pht0 * si, pht1 * si  # K = P H' / S
+        self._x0 = self._x0 + k0 * y
+        self._x1 = self._x1 + k1 * y
+        # P = (I - K H) P (I - K H)' + K R K'
+        i00, i01, i10, i11 = 1.0 - k0 * h0, k0, -(k1 * h0), 1.0 + k1
+        m00, m01 = i00 * p00 + i01 * p10, i00 * p01 + i01 * p11
+        m10, m11 = i10 * p00 + i11 * p10, i10 * p01 + i11 * p11
+        self._p00 = m00 * i00 + m01 * i01 + k0 * r * k0
+        self._p01 = m00 * i10 + m01 * i11 + k0 * r * k1
+        self._p10 = m10 * i00 + m11 * i01 + k1 * r * k0
+        self._p11 = m10 * i10 + m11 * i11 + k1 * r * k1
 
     def update(self, t_s: float, current_A: float, voltage_V: float) -> SocEstimate:
         """One sample of battery current (discharge positive) and terminal voltage."""
-        ekf = self.ekf
         init = False
         if self._t is not None:
             dt = t_s - self._t
             if dt > 0.0:
                 if dt != self._dt_cached:  # PLANT_ELEC comes at a fixed period: F, B, Q once
-                    tau = self.b.polarisation_time_constant_s
-                    a = math.exp(-dt / tau)
-                    ekf.F = np.array([[1.0, 0.0], [0.0, a]])
-                    ekf.B = np.array([[-dt / (3600.0 * self.b.capacity_Ah)], [self.b.polarisation_resistance_ohm * (1.0 - a)]])
-                    ekf.Q = np.array([[self.s.soc_process_std_per_sqrt_s**2 * dt, 0.0], [0.0, self.s.polarisation_process_std_V_per_sqrt_s**2 * dt]])
+                    a = math.exp(-dt / self.b.polarisation_time_constant_s)
+                    self._a = a
+                    self._b0 = -dt / (3600.0 * self.b.capacity_Ah)
+                    self._b1 = self.b.polarisation_resistance_ohm * (1.0 - a)
+                    self._q0 = self.s.soc_process_std_per_sqrt_s**2 * dt
+                    self._q1 = self.s.polarisation_process_std_V_per_sqrt_s**2 * dt
                     self._dt_cached = dt
-                ekf.predict(u=np.array([self._i_last]))
+                self._predict(self._i_last)
                 self._t = t_s
         else:
             self._t = t_s
@@ -371,9 +405,11 @@ class SocEstimator:
         charging_hard = current_A < -self.s.voltage_update_charge_max_A  # discharge positive
         cranking = current_A > self.s.voltage_update_discharge_max_A
         if math.isfinite(voltage_V) and math.isfinite(current_A) and not charging_hard and not cranking and not init:
-            h = self._hj(ekf.x)
-            innov = voltage_V - self._hx(ekf.x, current_A)
-            z_lin = innov + float(h[0, 0] * ekf.x[0] + h[0, 1] * ekf.x[1])  # z - h(x) + H x
-            ekf.update(np.array([z_lin]), H=h)
-        ekf.x[0] = min(max(float(ekf.x[0]), 0.0), 1.0)
-        return SocEstimate(t_s, float(ekf.x[0]), math.sqrt(float(ekf.P[0, 0])), float(ekf.x[1]), innov)
+            x0 = self._x0
+            innov = voltage_V - (ocv_V(self.b, x0) - self.b.internal_resistance_ohm * current_A - self._x1)
+            self._update(innov, docv_dsoc_V(self.b, x0))
+        self._x0 = min(max(self._x0, 0.0), 1.0)
+        return frozen.build(  # every field in order (tests/system/test_frozen_records.py)
+            SocEstimate,
+            {"t_s": t_s, "soc": self._x0, "soc_std": math.sqrt(self._p00), "polarisation_V": self._x1, "innovation_V": innov},
+        )

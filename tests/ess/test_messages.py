@@ -111,3 +111,79 @@ def test_generated_fast_paths_equal_the_general_codec() -> None:
                 return ("error", str(e))
 
         assert run(c.encode) == run(c._encode_general), (md.name, vals)
+
+
+def test_remembered_signals_and_payloads_equal_the_general_codec() -> None:
+    """The generated encoders remember each signal's last value and bits, the decoders their
+    last payload without Crc and Counter: on runs of frames where most values repeat - one
+    signal changed at a time, the same number as int, float, bool, numpy float or -0.0, a value
+    that becomes invalid and valid again, payloads that differ only in Crc and Counter or in one
+    other bit - they give exactly what the plan-driven general path gives."""
+    import random
+
+    import numpy as np
+
+    c = CODEC
+    rng = random.Random(1)
+    for md in c.by_name.values():
+        free = [sd for sd in md.signals if not (md.protected and sd.name in ("Crc", "Counter"))]
+        vals: dict[str, object] = {sd.name: sd.minimum for sd in free}
+        data = bytearray(rng.getrandbits(8) for _ in range(md.dlc))
+        for _ in range(400):
+            sd = rng.choice(free)
+            r = rng.random()
+            v = vals[sd.name]
+            num = isinstance(v, (int, float)) and not math.isnan(v)
+            if r < 0.3 or not num:
+                pass  # the same values again
+            elif r < 0.4:
+                v = int(v) if float(v).is_integer() else v  # the same number as another type
+            elif r < 0.45:
+                v = np.float64(v)
+            elif r < 0.5:
+                v = bool(v) if v in (0, 1) else v
+            elif r < 0.55:
+                v = -0.0 if v == 0 else v
+            elif r < 0.6:
+                v = math.nan
+            elif r < 0.65:
+                v = sd.maximum + 10 * sd.scale
+            elif r < 0.7 and sd.choices:
+                v = rng.choice(list(sd.choices.values()))
+            else:
+                v = rng.uniform(sd.minimum, sd.maximum)
+            vals[sd.name] = v
+            ctr = rng.randrange(16) if md.protected else None
+            try:
+                got: object = c.encode(md.name, vals, ctr)
+            except EncodeError as e:
+                got = ("error", str(e))
+            try:
+                want: object = c._encode_general(md.name, vals, ctr)
+            except EncodeError as e:
+                want = ("error", str(e))
+            assert got == want, (md.name, vals)
+            if isinstance(want, tuple):
+                vals[sd.name] = rng.uniform(sd.minimum, sd.maximum)  # valid again
+            # decode: the same content with a new counter and CRC, or one bit flipped
+            q = rng.random()
+            if q < 0.5 and md.protected:
+                data[1] = (data[1] & 0xF0) | rng.randrange(16)
+                data[0] = e2e_crc(md.frame_id, data)
+            elif q < 0.5:
+                pass
+            elif q < 0.8:
+                bit = rng.randrange(8 * md.dlc)
+                data[bit // 8] ^= 1 << (bit % 8)
+            else:
+                data = bytearray(rng.getrandbits(8) for _ in range(md.dlc))
+            b = c._decode_general(md, data)
+            a = c.decode_raw(md, data)
+            assert a == b and all(type(a[k]) is type(b[k]) for k in a), md.name
+            assert c.decode_checked(md, data) == (b, c.implausible_signal(md, b)), md.name
+            expect = (b, c.implausible_signal(md, b)) if c.check_crc(md, data) else None
+            got_cd = c.check_and_decode(md, bytes(data))
+            assert got_cd == expect, md.name
+            if got_cd is not None:
+                got_cd[0]["Crc" if md.protected else next(iter(got_cd[0]))] = "mutated by a caller"
+                assert c.decode_raw(md, data) == b  # a caller's dict is its own

@@ -181,3 +181,68 @@ def test_soc_estimate_not_pulled_up_by_charge_polarisation() -> None:
     expected = soc - i_charge * 60.0 / (3600.0 * p.battery.capacity_Ah)
     assert e.soc == pytest.approx(expected, abs=0.01)
     assert e.soc < 0.6
+
+
+def _filterpy_soc_reference(settings, samples):
+    """The SoC EKF as it ran on filterpy's KalmanFilter before it was written out in floats
+    (a486f7f): the reference the plain-float filter must equal to round-off."""
+    from supervisor.estimation import KalmanFilter, _inv_small, soc_from_ocv
+
+    b, s = P.battery, settings
+    ekf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
+    ekf.inv = _inv_small
+    ekf.x = np.array([s.initial_soc, 0.0])
+    ekf.P = np.diag([s.initial_soc_std**2, 0.05**2])
+    ekf.R = np.array([[s.voltage_noise_std_V**2]])
+    t_prev, i_last, out = None, 0.0, []
+    for t, i, v in samples:
+        init = False
+        if t_prev is not None:
+            dt = t - t_prev
+            if dt > 0.0:
+                a = math.exp(-dt / b.polarisation_time_constant_s)
+                ekf.F = np.array([[1.0, 0.0], [0.0, a]])
+                ekf.B = np.array([[-dt / (3600.0 * b.capacity_Ah)], [b.polarisation_resistance_ohm * (1.0 - a)]])
+                ekf.Q = np.array([[s.soc_process_std_per_sqrt_s**2 * dt, 0.0], [0.0, s.polarisation_process_std_V_per_sqrt_s**2 * dt]])
+                ekf.predict(u=np.array([i_last]))
+                t_prev = t
+        else:
+            t_prev = t
+            if math.isfinite(i) and math.isfinite(v) and 0.0 <= i <= s.rest_current_max_A:
+                soc_ocv = soc_from_ocv(b, v + b.internal_resistance_ohm * i)
+                w_ocv, w_prior = 1.0 / s.rest_ocv_soc_std**2, 1.0 / float(ekf.P[0, 0])
+                ekf.x = np.array([(w_ocv * soc_ocv + w_prior * float(ekf.x[0])) / (w_ocv + w_prior), 0.0])
+                ekf.P[0, 0] = 1.0 / (w_ocv + w_prior)
+                init = True
+        i_last = i
+        if math.isfinite(v) and math.isfinite(i) and not i < -s.voltage_update_charge_max_A and not i > s.voltage_update_discharge_max_A and not init:
+            h = np.array([[docv_dsoc_V(b, float(ekf.x[0])), -1.0]])
+            innov = v - (ocv_V(b, float(ekf.x[0])) - b.internal_resistance_ohm * i - float(ekf.x[1]))
+            ekf.update(np.array([innov + float(h[0, 0] * ekf.x[0] + h[0, 1] * ekf.x[1])]), H=h)
+        ekf.x[0] = min(max(float(ekf.x[0]), 0.0), 1.0)
+        out.append((float(ekf.x[0]), math.sqrt(float(ekf.P[0, 0])), float(ekf.x[1])))
+    return out
+
+
+@pytest.mark.parametrize("rest_start", [True, False])
+def test_soc_estimator_equals_filterpys_filter_to_round_off(rest_start: bool) -> None:
+    """The plain-float EKF is filterpy's predict/update term by term: the same estimates to
+    round-off (1e-12 relative) over cranks, charging, rest, a NaN voltage and an irregular period."""
+    rng = np.random.default_rng(5)
+    dt = 0.01
+    currents = np.concatenate([np.full(50, 2.0 if rest_start else -20.0), np.full(150, 600.0), np.full(3000, -60.0), np.full(2000, 8.0)])
+    currents = currents + rng.normal(0.0, 1.0, currents.size)
+    _, volts = _battery_truth(0.62, currents, dt)
+    volts[700] = math.nan
+    times = np.cumsum(np.where(np.arange(currents.size) % 97 == 0, 2 * dt, dt))
+    samples = [(float(t), float(i), float(v)) for t, i, v in zip(times, currents, volts)]
+    settings = dataclasses.replace(P.soc_estimator, initial_soc=0.75)
+    est = SocEstimator(P.battery, settings)
+    got = [est.update(t, i, v) for t, i, v in samples]
+    assert est.initialised_from_ocv is rest_start
+    ref = _filterpy_soc_reference(settings, samples)
+    assert [g.soc for g in got] == pytest.approx([r[0] for r in ref], rel=1e-12, abs=1e-15)
+    assert [g.soc_std for g in got] == pytest.approx([r[1] for r in ref], rel=1e-12, abs=1e-15)
+    assert [g.polarisation_V for g in got] == pytest.approx([r[2] for r in ref], rel=1e-12, abs=1e-15)
+    exact = sum(g.soc == r[0] for g, r in zip(got, ref))
+    print(f"{exact} of {len(ref)} SoC estimates bit-identical to filterpy's")
