@@ -31,6 +31,11 @@ from ess.e2e import compile_e2e_crc, e2e_crc
 
 CRC_SIGNAL = "Crc"
 COUNTER_SIGNAL = "Counter"
+#: The lockstep step counters (``PLANT_CRANK.PlantStep``, ``SUP_ENGINE_CMD.StepEcho``): they
+#: change in every frame by design, so the decoders' memory of the last payload leaves them out
+#: (as it leaves out Crc and Counter) and remembers the rest of the frame.
+STEP_SIGNALS = ("PlantStep", "StepEcho")
+VOLATILE_SIGNALS = frozenset((CRC_SIGNAL, COUNTER_SIGNAL, *STEP_SIGNALS))
 _NEVER = object()  # equal to no value: the generated encoders' "nothing encoded yet"
 
 
@@ -236,9 +241,12 @@ class MessageCodec:
         range check) reuses the bits; most signals of a frame repeat from one frame to the next
         (the operator's controls, the ESS status flags, a stopped engine's readings)."""
         md, sigs = self._enc[name]
-        lines = [f"def enc(values, counter):", f"    if len(values) != {sum(1 for t in sigs if t[3] == 0)}: return None"]
-        if md.protected:
+        lines = [f"def enc(values, counter):"]
+        if md.protected:  # every signal must be given
+            lines.append(f"    if len(values) != {sum(1 for t in sigs if t[3] == 0)}: return None")
             lines.append("    if counter is None: return None")
+        else:  # a J1939 standard message: a signal not given is "not available" (all ones)
+            lines.append("    given = 0")
         lines.append(f"    word = {self._fill[name]}")
         lines.append("    try:")
         slot = 0
@@ -248,25 +256,39 @@ class MessageCodec:
             if kind == 2:
                 lines.append(f"        word |= (counter & 0xF & {mask}) << {start}")
                 continue
-            lines.append(f"        v = values[{sname!r}]")
-            lines.append(f"        m = _M[{slot}]")
-            lines.append("        if v == m[0]:")
-            lines.append("            word |= m[1]")
-            lines.append("        else:")
-            lines.append("            f = float(v)")
-            lines.append(f"            if not ({sd.enc_lo!r} <= f <= {sd.enc_hi!r}): return None")
-            lines.append(f"            raw = round((f - {sd.offset!r}) / {sd.scale!r})")
-            lines.append(f"            raw = {sd.raw_lo} if raw < {sd.raw_lo} else {sd.raw_hi} if raw > {sd.raw_hi} else raw")
-            lines.append(f"            bits = (raw & {mask}) << {start}")
-            lines.append(f"            _M[{slot}] = (f, bits)")
-            lines.append("            word |= bits")
+            ind = "        "
+            if md.protected:
+                lines.append(f"        v = values[{sname!r}]")
+            else:
+                lines.append(f"        v = values.get({sname!r}, _MISSING)")
+                lines.append("        if v is _MISSING:")
+                lines.append(f"            word |= {mask << start}")
+                lines.append("        else:")
+                lines.append("            given += 1")
+                ind = "            "
+            body = [
+                f"m = _M[{slot}]",
+                "if v == m[0]:",
+                "    word |= m[1]",
+                "else:",
+                "    f = float(v)",
+                f"    if not ({sd.enc_lo!r} <= f <= {sd.enc_hi!r}): return None",
+                f"    raw = round((f - {sd.offset!r}) / {sd.scale!r})",
+                f"    raw = {sd.raw_lo} if raw < {sd.raw_lo} else {sd.raw_hi} if raw > {sd.raw_hi} else raw",
+                f"    bits = (raw & {mask}) << {start}",
+                f"    _M[{slot}] = (f, bits)",
+                "    word |= bits",
+            ]
+            lines.extend(ind + b for b in body)
             slot += 1
         lines.append("    except (KeyError, TypeError, ValueError):")
         lines.append("        return None")
+        if not md.protected:
+            lines.append("    if given != len(values): return None  # an unknown signal: the general path names it")
         if md.protected:
             lines.append("    word |= _crc(word)  # byte 0 (no other signal there)")
         lines.append(f"    return word.to_bytes({md.dlc}, 'little')")
-        ns: dict[str, Any] = {"_crc": self._crc_fast.get(name), "_M": [(_NEVER, 0)] * slot}
+        ns: dict[str, Any] = {"_crc": self._crc_fast.get(name), "_M": [(_NEVER, 0)] * slot, "_MISSING": _NEVER}
         exec("\n".join(lines), ns)  # noqa: S102 - generated from the DBC plans above, no outside text
         return ns["enc"]
 
@@ -275,16 +297,17 @@ class MessageCodec:
         for message ``name``: the loops of :meth:`decode_raw` and :meth:`implausible_signal`
         unrolled, constants inlined (same results; tests/ess/test_messages.py).
 
-        It remembers its last payload with the ``Crc`` and ``Counter`` bits masked out, and that
-        payload's values and verdict (one tuple in one slot, replaced whole).  A payload equal to
-        it there - the same bits, so the same values and the same range checks - gets a copy of
-        those values with its own ``Crc`` and ``Counter`` decoded and checked as always (when
-        either is out of its DBC range the whole payload is decoded afresh).  The status and
+        It remembers its last payload with the bits of its volatile signals masked out (``Crc``
+        and ``Counter`` of a protected message, the step counters of :data:`STEP_SIGNALS`), and
+        that payload's values and verdict (one tuple in one slot, replaced whole).  A payload
+        equal to it there - the same bits, so the same values and the same range checks - gets a
+        copy of those values with its own volatile signals decoded and checked as always (when
+        one of them is out of its DBC range the whole payload is decoded afresh).  The status and
         operator frames repeat their content most of the time (only the counter and the CRC
         move); the caller keeps the returned dict, never the remembered one."""
         md = self.by_name[name]
         na_ok = not md.protected
-        volatile = (CRC_SIGNAL, COUNTER_SIGNAL) if md.protected else ()
+        volatile = tuple(sd.name for sd in md.signals if sd.name in VOLATILE_SIGNALS and (md.protected or sd.name in STEP_SIGNALS))
         keep = (1 << (8 * md.dlc)) - 1
         for sd in md.signals:
             if sd.name in volatile:
@@ -301,14 +324,21 @@ class MessageCodec:
             return b
 
         lines = ["def dec(word):", f"    key = word & {keep}", "    m = _M[0]"]
-        if volatile:
+        if volatile:  # (an unprotected message without step counters has none: the whole payload is the key)
             lines.append("    if key == m[0]:")
             lines.append("        out = m[1].copy()")
             lines.append("        vbad = None")
             for (sname, start, mask, signed_bit, scale, offset, as_int, na), sd in zip(self._dec[name], md.signals):
                 if sname in volatile:
                     lines.append(f"        raw = (word >> {start}) & {mask}")
-                    lines.extend("        " + x for x in body(sname, start, mask, signed_bit, scale, offset, as_int, sd, "vbad"))
+                    b = body(sname, start, mask, signed_bit, scale, offset, as_int, sd, "vbad")
+                    if na and na_ok:
+                        lines.append(f"        if raw == {mask}:")
+                        lines.append(f"            out[{sname!r}] = None")
+                        lines.append("        else:")
+                        lines.extend("            " + x for x in b)
+                    else:
+                        lines.extend("        " + x for x in b)
             lines.append("        if vbad is None:")
             lines.append("            return out, m[2]")
         else:
@@ -518,6 +548,52 @@ def load_codec(path: str | Path | None = None, *, require: bool = True) -> Messa
 
 # --------------------------------------------------------------------------- send side
 
+_Message = can.Message
+
+
+def _message_slow(frame_id: int, data: bytes, timestamp: float) -> can.Message:
+    return _Message(arbitration_id=frame_id, is_extended_id=True, data=data, timestamp=timestamp)
+
+
+def _message_fast(frame_id: int, data: bytes, timestamp: float) -> can.Message:
+    """The :class:`can.Message` ``_message_slow`` makes, with its attributes set directly
+    (python-can's keyword ``__init__`` of 13 parameters was a tenth of a frame's cost)."""
+    m = object.__new__(_Message)
+    m.timestamp = timestamp
+    m.arbitration_id = frame_id
+    m.is_extended_id = True
+    m.is_remote_frame = False
+    m.is_error_frame = False
+    m.channel = None
+    m.is_fd = False
+    m.is_rx = True
+    m.bitrate_switch = False
+    m.error_state_indicator = False
+    m.data = bytearray(data)
+    m.dlc = len(data)
+    return m
+
+
+def _same_message(a: can.Message, b: can.Message) -> bool:
+    slots = [n for n in getattr(_Message, "__slots__", ()) if n != "__weakref__"]
+    return bool(slots) and all(type(getattr(a, n)) is type(getattr(b, n)) and getattr(a, n) == getattr(b, n) for n in slots)
+
+
+def _message_builder() -> Callable[[int, bytes, float], can.Message]:
+    """``_message_fast`` when it builds exactly what python-can's constructor builds (every
+    slot, same value and type: checked once at import, so another python-can falls back to
+    the constructor), else the constructor."""
+    try:
+        probe = (0x18FF0027, bytes(range(8)), 1.5)
+        if _same_message(_message_fast(*probe), _message_slow(*probe)):
+            return _message_fast
+    except (AttributeError, TypeError):  # pragma: no cover - a python-can without these slots
+        pass
+    return _message_slow  # pragma: no cover - depends on the python-can version
+
+
+new_message = _message_builder()
+
 
 class Transmitter:
     """Builds :class:`can.Message` frames for one node, keeping its rolling counters."""
@@ -526,21 +602,25 @@ class Transmitter:
         self.codec = codec
         self.node = node
         self._counters: dict[str, int] = {}
-        self._checked: dict[str, MessageDef] = {}  # messages this node may send (known, its own)
+        # messages this node may send (known, its own): their definition and generated encoder
+        self._checked: dict[str, tuple[MessageDef, Callable[..., bytes | None]]] = {}
 
     def frame(self, name: str, values: Mapping[str, Any], timestamp: float = 0.0) -> can.Message:
-        md = self._checked.get(name)
-        if md is None:
+        checked = self._checked.get(name)
+        if checked is None:
             md = self.codec.by_name.get(name)
             if md is None:
                 raise EncodeError(f"unknown message {name!r}")
             if self.node is not None and md.sender != self.node:
                 raise EncodeError(f"{name} is transmitted by {md.sender}, not {self.node}")
-            self._checked[name] = md
+            checked = self._checked[name] = (md, self.codec._enc_fast[name])
+        md, fast = checked
         ctr = None
         if md.protected:
             ctr = (self._counters.get(name, -1) + 1) & 0xF
-        data = self.codec.encode(name, values, ctr)
+        data = fast(values, ctr)  # what MessageCodec.encode does, without its look-up
+        if data is None:
+            data = self.codec._encode_general(name, values, ctr)
         if ctr is not None:
             self._counters[name] = ctr
-        return can.Message(arbitration_id=md.frame_id, is_extended_id=True, data=data, timestamp=timestamp)
+        return new_message(md.frame_id, data, timestamp)

@@ -150,6 +150,16 @@ class PlantNode:
         # the angle wraps at the DBC max (720 deg = 0): at most one resolution step below it
         self._crank_angle_range = (lo, hi - _signal_scale(codec, "PLANT_CRANK", "CrankAngle"))
         self._speed_hr_range = self._sat["PLANT_CRANK"]["EngineSpeedHr"]
+        # the [min, max] of every signal _slow_frames saturates, flattened once (message order)
+        sat = self._sat
+        self._lim_elec = tuple(sat["PLANT_ELEC"][k] for k in ("StarterCurrent", "BatteryVoltage", "BatteryCurrent", "StarterSpeed"))
+        self._lim_op = tuple(sat["PLANT_OPERATOR"][k] for k in ("JoyLeftX", "JoyLeftY", "JoyRightX", "JoyRightY", "TravelLeft", "TravelRight"))
+        self._lim_machine = tuple(sat["PLANT_MACHINE"][k] for k in ("HydraulicDemand", "AlternatorCurrent", "AmbientTemp"))
+        self._lim_eec1 = sat["EEC1"]["EngineSpeed"]
+        self._lim_lfe1 = sat["LFE1"]["FuelRate"]
+        self._lim_et1 = sat["ET1"]["EngCoolantTemp"]
+        self._lim_vep1 = tuple(sat["VEP1"][k] for k in ("NetBatteryCurrent", "AlternatorCurrentJ", "ChargingSysPotential", "BatteryPotential"))
+        self._periods = {name: self.codec.by_name[name].cycle_time_s for name in self._sat}
         self._diesel_kg_per_L = plant.params.combustion.diesel_density_kg_per_L
         self._loads = plant.params.key_on_loads
         self._ac_since: float | None = None  # since when the engine turns at the A/C engage speed
@@ -164,6 +174,8 @@ class PlantNode:
         self.step_k = 0
         self.t_s = 0.0
         self._pending: ActuatorCommand | None = None
+        self._cmd_key: tuple[float | int | None, ...] | None = None  # the signals of the last command built
+        self._cmd_last: ActuatorCommand | None = None
         self.last_status: dict[str, float | int | None] | None = None
         self.deadline_misses = 0
         self.stale_echoes = 0
@@ -185,10 +197,16 @@ class PlantNode:
                 self._untrusted_answer = True  # the step is answered: with the safe command
         elif isinstance(r, Decoded):
             if r.name == "SUP_ENGINE_CMD":
-                if self.lockstep and int(r.signals["StepEcho"]) != (self.step_k & 0xFFFF):
+                sig = r.signals
+                if self.lockstep and int(sig["StepEcho"]) != (self.step_k & 0xFFFF):
                     self.stale_echoes += 1
                 else:
-                    self._pending = command_from_signals(r.signals)
+                    # the same command as the last one (all but the echo equal) is the same record:
+                    # the plant then skips refilling its actuator inputs (Plant.step)
+                    key = (sig["SolenoidCmd"], sig["StarterMode"], sig["StarterTorqueCmd"], sig["InjectionEnable"], sig["FuelMassCmd"])
+                    if key != self._cmd_key:
+                        self._cmd_key, self._cmd_last = key, command_from_signals(sig)
+                    self._pending = self._cmd_last
             elif r.name == "SUP_ESS_STATUS":
                 self.last_status = r.signals
         return r
@@ -256,7 +274,7 @@ class PlantNode:
 
     def _due(self, name: str) -> bool:
         if self.t_s + 1e-9 >= self._next_due[name]:
-            period = self.codec.by_name[name].cycle_time_s
+            period = self._periods[name]
             # keep the grid: next due is the next multiple of the period after now
             self._next_due[name] = (math.floor(self.t_s / period + 1e-6) + 1) * period
             return True
@@ -297,8 +315,10 @@ class PlantNode:
         """The messages other than PLANT_CRANK that are due now, appended to ``out``."""
         t = self.t_s
         frame = self.tx.frame
-        sat = self._sat
-        if self._due("PLANT_ELEC"):
+        due = self._due
+        clip = _clip
+        if due("PLANT_ELEC"):
+            (c_lo, c_hi), (v_lo, v_hi), (i_lo, i_hi), (s_lo, s_hi) = self._lim_elec
             out.append(
                 frame(
                     "PLANT_ELEC",
@@ -306,17 +326,17 @@ class PlantNode:
                         "SolenoidFb": int(r.solenoid_feedback),
                         "PinionEngaged": int(r.pinion_engaged),
                         "WatchdogTripped": int(r.watchdog_tripped),
-                        "StarterCurrent": _clip(r.starter_current_A, *sat["PLANT_ELEC"]["StarterCurrent"]),
-                        "BatteryVoltage": _clip(r.battery_voltage_V, *sat["PLANT_ELEC"]["BatteryVoltage"]),
-                        "BatteryCurrent": _clip(r.battery_current_A, *sat["PLANT_ELEC"]["BatteryCurrent"]),
-                        "StarterSpeed": _clip(r.starter_speed_rpm, *sat["PLANT_ELEC"]["StarterSpeed"]),
+                        "StarterCurrent": clip(r.starter_current_A, c_lo, c_hi),
+                        "BatteryVoltage": clip(r.battery_voltage_V, v_lo, v_hi),
+                        "BatteryCurrent": clip(r.battery_current_A, i_lo, i_hi),
+                        "StarterSpeed": clip(r.starter_speed_rpm, s_lo, s_hi),
                     },
                     t,
                 )
             )
-        if self._due("PLANT_OPERATOR"):
+        if due("PLANT_OPERATOR"):
             c = op.controls
-            lim = self._sat["PLANT_OPERATOR"]
+            (lx0, lx1), (ly0, ly1), (rx0, rx1), (ry0, ry1), (tl0, tl1), (tr0, tr1) = self._lim_op
             out.append(
                 frame(
                     "PLANT_OPERATOR",
@@ -324,34 +344,36 @@ class PlantNode:
                         "LockLever": int(c.lock_lever_engaged),
                         "SeatSwitch": int(c.seat_occupied),
                         "KeySwitch": int(c.key),
-                        "JoyLeftX": _clip(c.joystick_left_x, *lim["JoyLeftX"]),
-                        "JoyLeftY": _clip(c.joystick_left_y, *lim["JoyLeftY"]),
-                        "JoyRightX": _clip(c.joystick_right_x, *lim["JoyRightX"]),
-                        "JoyRightY": _clip(c.joystick_right_y, *lim["JoyRightY"]),
-                        "TravelLeft": _clip(c.travel_left, *lim["TravelLeft"]),
-                        "TravelRight": _clip(c.travel_right, *lim["TravelRight"]),
+                        "JoyLeftX": clip(c.joystick_left_x, lx0, lx1),
+                        "JoyLeftY": clip(c.joystick_left_y, ly0, ly1),
+                        "JoyRightX": clip(c.joystick_right_x, rx0, rx1),
+                        "JoyRightY": clip(c.joystick_right_y, ry0, ry1),
+                        "TravelLeft": clip(c.travel_left, tl0, tl1),
+                        "TravelRight": clip(c.travel_right, tr0, tr1),
                     },
                     t,
                 )
             )
-        if self._due("PLANT_MACHINE"):
+        if due("PLANT_MACHINE"):
+            (h_lo, h_hi), (a_lo, a_hi), (t_lo, t_hi) = self._lim_machine
+            rx = self.rx
             out.append(
                 frame(
                     "PLANT_MACHINE",
                     {
-                        "HydraulicDemand": _clip(op.hydraulic_demand_frac, *sat["PLANT_MACHINE"]["HydraulicDemand"]),
-                        "AlternatorCurrent": _clip(r.alternator_current_A, *sat["PLANT_MACHINE"]["AlternatorCurrent"]),
-                        "AmbientTemp": _clip(op.ambient_temp_C, *sat["PLANT_MACHINE"]["AmbientTemp"]),
-                        "CmdFramesRejected": self.rx.rejected_total & 0xFF,
+                        "HydraulicDemand": clip(op.hydraulic_demand_frac, h_lo, h_hi),
+                        "AlternatorCurrent": clip(r.alternator_current_A, a_lo, a_hi),
+                        "AmbientTemp": clip(op.ambient_temp_C, t_lo, t_hi),
+                        "CmdFramesRejected": rx.rejected_total & 0xFF,
                         "DeadlineMisses": self.deadline_misses & 0xFF,
-                        "IdConflict": int(self.rx.conflict(t)),
-                        "CmdUntrusted": int(self.rx.is_untrusted("SUP_ENGINE_CMD", t)),
-                        "IdConflictCount": self.rx.conflicts_total & 0xF,
+                        "IdConflict": int(rx.conflict(t)),
+                        "CmdUntrusted": int(rx.is_untrusted("SUP_ENGINE_CMD", t)),
+                        "IdConflictCount": rx.conflicts_total & 0xF,
                     },
                     t,
                 )
             )
-        if self._due("EEC1"):
+        if due("EEC1"):
             if r.pinion_engaged:
                 starter_mode = 2
             elif r.solenoid_feedback:
@@ -362,30 +384,31 @@ class PlantNode:
                 frame(
                     "EEC1",
                     {
-                        "EngineSpeed": _clip(abs(r.engine_speed_rpm), *sat["EEC1"]["EngineSpeed"]),
+                        "EngineSpeed": clip(abs(r.engine_speed_rpm), *self._lim_eec1),
                         "SrcAddrCtrlDev": 0x27,
                         "EngStarterMode": starter_mode,
                     },
                     t,
                 )
             )
-        if self._due("LFE1"):
+        if due("LFE1"):
             dt = t - self._fuel_t_prev
             if dt > 0:
                 self._fuel_rate_L_h = max(0.0, (r.fuel_used_g - self._fuel_g_prev) / dt) * 3600.0 / (self._diesel_kg_per_L * 1000.0)
             self._fuel_g_prev, self._fuel_t_prev = r.fuel_used_g, t
-            out.append(frame("LFE1", {"FuelRate": _clip(self._fuel_rate_L_h, *sat["LFE1"]["FuelRate"])}, t))
-        if self._due("ET1"):
-            out.append(frame("ET1", {"EngCoolantTemp": _clip(r.coolant_temp_C, *sat["ET1"]["EngCoolantTemp"])}, t))
-        if self._due("VEP1"):
+            out.append(frame("LFE1", {"FuelRate": clip(self._fuel_rate_L_h, *self._lim_lfe1)}, t))
+        if due("ET1"):
+            out.append(frame("ET1", {"EngCoolantTemp": clip(r.coolant_temp_C, *self._lim_et1)}, t))
+        if due("VEP1"):
+            (n_lo, n_hi), (j_lo, j_hi), (p_lo, p_hi), (b_lo, b_hi) = self._lim_vep1
             out.append(
                 frame(
                     "VEP1",
                     {
-                        "NetBatteryCurrent": _clip(-r.battery_current_A, *sat["VEP1"]["NetBatteryCurrent"]),
-                        "AlternatorCurrentJ": _clip(r.alternator_current_A, *sat["VEP1"]["AlternatorCurrentJ"]),
-                        "ChargingSysPotential": _clip(r.battery_voltage_V, *sat["VEP1"]["ChargingSysPotential"]),
-                        "BatteryPotential": _clip(r.battery_voltage_V, *sat["VEP1"]["BatteryPotential"]),
+                        "NetBatteryCurrent": clip(-r.battery_current_A, n_lo, n_hi),
+                        "AlternatorCurrentJ": clip(r.alternator_current_A, j_lo, j_hi),
+                        "ChargingSysPotential": clip(r.battery_voltage_V, p_lo, p_hi),
+                        "BatteryPotential": clip(r.battery_voltage_V, b_lo, b_hi),
                     },
                     t,
                 )

@@ -224,37 +224,60 @@ def _record(rec: list[tuple[float, ...]], pn: PlantNode, sup: SupervisorNode, pl
     r = pn.last_readings
     op = pn.last_operator
     last = sup.last
-    cmd = last.command if last is not None else None
+    if last is not None:  # (one branch per record, not one per column)
+        cmd = last.command
+        ess = last.ess
+        inj = cmd.injection_enable
+        sup_cols: tuple[float, ...] = (
+            cmd.starter_torque_cmd_Nm,
+            last.soc_estimate,
+            cmd.fuel_mass_mg_per_stroke if inj else 0.0,
+            1.0 if inj else 0.0,
+            1.0 if cmd.solenoid else 0.0,
+            float(int(ess.state)),
+            float(int(ess.inhibit)),
+            float(int(ess.restart_reason)),
+            float(last.start_phase),
+        )
+    else:
+        sup_cols = _NO_TICK
+    if op is not None:
+        c = op.controls
+        op_cols: tuple[float, ...] = (op.hydraulic_demand_frac, op.load_torque_Nm, float(c.key), float(c.active(0.1)))
+    else:
+        op_cols = _NO_OPERATOR
+    cmd_tau, soc_est, fuel_cmd, inj_f, sol_f, state, inhibit, reason, phase = sup_cols
     rec.append(
         (
             t,
             n,
             r.engine_speed_rpm if r is not None else math.nan,
-            cmd.starter_torque_cmd_Nm if cmd else 0.0,
+            cmd_tau,
             tau_s,
             i_s,
             e_s,
             v_b,
             i_b,
             soc,
-            last.soc_estimate if last else math.nan,
+            soc_est,
             fuel_g,
-            cmd.fuel_mass_mg_per_stroke if cmd and cmd.injection_enable else 0.0,
-            float(bool(cmd and cmd.injection_enable)),
-            float(bool(cmd and cmd.solenoid)),
+            fuel_cmd,
+            inj_f,
+            sol_f,
             pinion,
-            float(int(last.ess.state)) if last else 0.0,
-            float(int(last.ess.inhibit)) if last else 0.0,
-            float(int(last.ess.restart_reason)) if last else 0.0,
-            float(last.start_phase) if last else 0.0,
-            op.hydraulic_demand_frac if op else 0.0,
-            op.load_torque_Nm if op else 0.0,
-            float(op.controls.key) if op else 0.0,
-            float(op.controls.active(0.1)) if op else 0.0,
+            state,
+            inhibit,
+            reason,
+            phase,
+            *op_cols,
             p_bar,
             mean,
         )
     )
+
+
+_NO_TICK = (0.0, math.nan, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # the supervisor's columns before its first tick
+_NO_OPERATOR = (0.0, 0.0, 0.0, 0.0)
 
 
 # --------------------------------------------------------------------------- operators

@@ -194,6 +194,8 @@ class SupervisorNode:
         self._fuel_range = self._range("SUP_ENGINE_CMD", "FuelMassCmd")
         self._soc_range = self._range("SUP_ESS_STATUS", "SocEstimate")
         self._inhibit_signals = tuple((flag, inhibit_signal(flag)) for flag in InhibitReason if flag.name is not None and flag.value != 0)
+        self._inhibit_bits = tuple((int(flag), signal) for flag, signal in self._inhibit_signals)
+        self._inhibit_values: dict[int, dict[str, int]] = {}  # inhibit word -> its SUP_ESS_STATUS bits (a few words recur)
         self.now_s = 0.0
         self.last: TickRecord | None = None
         self.fault_reported = False
@@ -579,8 +581,13 @@ class SupervisorNode:
             "IdConflict": int(conflict),
             "InputUntrusted": int(untrusted),
         }
-        for flag, signal in self._inhibit_signals:
-            vals[signal] = int(bool(out.inhibit & flag))
+        word = int(out.inhibit)
+        bits = self._inhibit_values.get(word)
+        if bits is None:  # (integer bit tests: IntFlag's own & builds an enum member each time)
+            bits = {signal: int(bool(word & flag)) for flag, signal in self._inhibit_bits}
+            if len(self._inhibit_values) < 4096:  # bounded (16 bits: at most 65536 words)
+                self._inhibit_values[word] = bits
+        vals.update(bits)
         return self.tx.frame("SUP_ESS_STATUS", vals, now)
 
     def safe_frames(self, *, foreign_echo: bool = False) -> list[can.Message]:

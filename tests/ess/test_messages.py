@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from dbc_strategies import CODEC, message_and_values
 from ess.e2e import crc8_j1850, e2e_crc
-from ess.messages import COUNTER_SIGNAL, CRC_SIGNAL, EncodeError, Transmitter
+from ess.messages import COUNTER_SIGNAL, CRC_SIGNAL, STEP_SIGNALS, EncodeError, Transmitter
 from ess.paths import dbc_path
 from ess.receive import Decoded, Receiver
 
@@ -154,21 +154,30 @@ def test_remembered_signals_and_payloads_equal_the_general_codec() -> None:
                 v = rng.uniform(sd.minimum, sd.maximum)
             vals[sd.name] = v
             ctr = rng.randrange(16) if md.protected else None
+            send = dict(vals)
+            if rng.random() < 0.15:  # a signal left out (J1939: "not available"; protected: an error)
+                send.pop(rng.choice(list(send)))
+            if rng.random() < 0.03:
+                send["Bogus"] = 1.0
             try:
-                got: object = c.encode(md.name, vals, ctr)
+                got: object = c.encode(md.name, send, ctr)
             except EncodeError as e:
                 got = ("error", str(e))
             try:
-                want: object = c._encode_general(md.name, vals, ctr)
+                want: object = c._encode_general(md.name, send, ctr)
             except EncodeError as e:
                 want = ("error", str(e))
-            assert got == want, (md.name, vals)
+            assert got == want, (md.name, send)
             if isinstance(want, tuple):
                 vals[sd.name] = rng.uniform(sd.minimum, sd.maximum)  # valid again
             # decode: the same content with a new counter and CRC, or one bit flipped
             q = rng.random()
             if q < 0.5 and md.protected:
                 data[1] = (data[1] & 0xF0) | rng.randrange(16)
+                for st_sd in md.signals:  # the step counters change in every frame too
+                    if st_sd.name in STEP_SIGNALS and rng.random() < 0.7:
+                        w = int.from_bytes(data, "little") & ~(st_sd.mask << st_sd.start)
+                        data = bytearray((w | (rng.getrandbits(st_sd.length) << st_sd.start)).to_bytes(md.dlc, "little"))
                 data[0] = e2e_crc(md.frame_id, data)
             elif q < 0.5:
                 pass
@@ -187,3 +196,18 @@ def test_remembered_signals_and_payloads_equal_the_general_codec() -> None:
             if got_cd is not None:
                 got_cd[0]["Crc" if md.protected else next(iter(got_cd[0]))] = "mutated by a caller"
                 assert c.decode_raw(md, data) == b  # a caller's dict is its own
+
+
+def test_transmitted_frames_are_the_messages_python_can_builds() -> None:
+    """Transmitter.frame sets the can.Message slots directly: every slot as python-can's own
+    constructor sets it (value and type), and the message behaves as one (equal, printable,
+    DLC from the payload)."""
+    import ess.messages as m
+
+    tx = Transmitter(CODEC, "PLANT")
+    f = tx.frame("ET1", {"EngCoolantTemp": 80.0}, timestamp=2.5)
+    ref = can.Message(arbitration_id=f.arbitration_id, is_extended_id=True, data=bytes(f.data), timestamp=2.5)
+    assert m._same_message(f, ref)
+    assert f.equals(ref) and str(f) == str(ref) and f.dlc == CODEC.by_name["ET1"].dlc
+    assert not m._same_message(f, can.Message(arbitration_id=f.arbitration_id, is_extended_id=True, data=bytes(f.data), timestamp=2.0))
+    assert m.new_message is m._message_fast  # this python-can: the direct path is the one that runs
