@@ -3,7 +3,7 @@
 :class:`Receiver`: a frame is *rejected, never clamped* when its identifier is unknown, it is
 not a 29-bit data frame, its DLC differs from the DBC (``allow_excess=False`` in cantools'
 terms), its E2E CRC is wrong (:func:`ess.e2e.compile_e2e_crc`, through
-:meth:`ess.messages.MessageCodec.check_and_decode`), its counter repeats or jumps by more than
+:meth:`ess.messages.MessageCodec.check_and_decode`, its steps inlined), its counter repeats or jumps by more than
 ``max_counter_delta``, it is a CAN FD frame (the DBC is classical CAN), or any signal lies
 outside the DBC's [minimum, maximum] (J1939 "not available" raw values fall outside too).  Every
 rejection is counted per message and per reason and nothing raises out of
@@ -54,12 +54,13 @@ from collections import OrderedDict, deque
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import can
 
 from ess import frozen, paths
 from ess.config import load, param
-from ess.messages import COUNTER_SIGNAL, MessageCodec
+from ess.messages import COUNTER_SIGNAL, MessageCodec, MessageDef
 
 log = logging.getLogger(__name__)
 
@@ -173,6 +174,7 @@ class Receiver:
         self.clean_s = untrusted_clean_s
         self.conflict_hold_s = id_conflict_hold_s
         self._last_counter: dict[str, int] = {}
+        self._routes: dict[int, tuple[Any, ...]] = {}  # identifier -> Receiver._route (DBC identifiers only)
         self._checks: dict[str, Callable[[Mapping[str, float | int]], str | None]] = {}
         self._cand: dict[str, tuple[int, int]] = {}  # candidate chain of rejected counters: (last, length)
         self._faults: dict[str, deque[float]] = {}
@@ -341,6 +343,22 @@ class Receiver:
         self._cand[name] = (ctr, n)
         return n
 
+    def _route(self, md: MessageDef) -> tuple[MessageDef, str, bool, bool, int, Callable[[int], int] | None, Callable[[int], tuple[dict[str, float | int | None], str | None]]]:
+        """What the receive path needs of a known identifier, looked up once (one entry per DBC
+        message): its definition, name, whether it is one of this node's own, whether this node
+        listens to it, its DLC, and the codec's CRC (protected messages) and decoder."""
+        route = (
+            md,
+            md.name,
+            md.frame_id in self._own,
+            self.accept is None or md.name in self.accept,
+            md.dlc,
+            self.codec._crc_fast.get(md.name),
+            self.codec._dec_fast[md.name],
+        )
+        self._routes[md.frame_id] = route
+        return route
+
     def _reject(self, reason: str, frame_id: int, ts: float, name: str | None, detail: str = "") -> Rejected:
         self.rejected[(name or f"0x{frame_id:X}", reason)] += 1
         log.debug("rejected frame 0x%X (%s): %s %s", frame_id, name, reason, detail)
@@ -366,24 +384,28 @@ class Receiver:
         fid = msg.arbitration_id
         if msg.is_error_frame or msg.is_remote_frame:
             return self._reject("not_data_frame", fid, ts, None)
-        md = self.codec.by_id.get(fid) if msg.is_extended_id else None
-        if md is None:
-            return self._reject("unknown_id", fid, ts, None)
-        if fid in self._own:
-            return self._own_frame(msg, fid, md.name, ts, t, md.protected)
-        if self.accept is not None and md.name not in self.accept:
+        route = self._routes.get(fid) if msg.is_extended_id else None
+        if route is None:
+            md = self.codec.by_id.get(fid) if msg.is_extended_id else None
+            if md is None:
+                return self._reject("unknown_id", fid, ts, None)
+            route = self._route(md)
+        md, name, own, listened, dlc, crc, dec = route
+        if own:
+            return self._own_frame(msg, fid, name, ts, t, md.protected)
+        if not listened:
             self.ignored += 1
             return None
         data = msg.data
-        if msg.dlc != md.dlc or len(data) != md.dlc:
-            return self._reject("wrong_dlc", fid, ts, md.name, f"dlc {msg.dlc}, expected {md.dlc}")
+        if msg.dlc != dlc or len(data) != dlc:
+            return self._reject("wrong_dlc", fid, ts, name, f"dlc {msg.dlc}, expected {dlc}")
         if msg.is_fd:
-            return self._reject("fd_frame", fid, ts, md.name, "CAN FD frame; the DBC is classical CAN")
-        checked = self.codec.check_and_decode(md, data)
-        if checked is None:
-            return self._reject("bad_crc", fid, ts, md.name)
-        values, bad = checked
-        name = md.name
+            return self._reject("fd_frame", fid, ts, name, "CAN FD frame; the DBC is classical CAN")
+        # MessageCodec.check_and_decode with the message's CRC and decoder looked up once (_route)
+        word = int.from_bytes(data, "little")
+        if crc is not None and (word & 0xFF) != crc(word):
+            return self._reject("bad_crc", fid, ts, name)
+        values, bad = dec(word)
         if self._checks:
             check = self._checks.get(name)
             why = None if check is None else check(values)

@@ -25,6 +25,10 @@ log = logging.getLogger(__name__)
 __all__ = ["InitialConditions", "ActuatorCommand", "PlantInputs", "SensorReadings", "TrueState", "Plant", "SAFE_COMMAND"]
 
 RPM = 30.0 / math.pi  # rad/s -> rpm
+# the slots recorded_values reads, bound once
+_A_T, _A_PINION = layout.A_T, layout.A_PINION
+_X_OMEGA, _X_E_START, _X_SOC, _X_FUEL, _X_P0 = layout.X_OMEGA, layout.X_E_START, layout.X_SOC, layout.X_FUEL, layout.X_P0
+_O_TAU_S, _O_I_START, _O_V_BAT, _O_I_BAT = layout.O_TAU_S, layout.O_I_START, layout.O_V_BAT, layout.O_I_BAT
 
 
 @dataclass(frozen=True)
@@ -179,6 +183,7 @@ class Plant:
         self._rng = np.random.default_rng(seed)
         ic = initial or InitialConditions()
         ncyl = params.engine.cylinders
+        self._p_end = layout.X_P0 + ncyl  # the cylinder pressures are x[X_P0 : _p_end]
         # one work array for everything the per-period compiled call touches (layout.work_layout);
         # x, u, aux, out, the sensor slots and the noise block are views into it
         o_u, o_aux, o_out, o_sens, o_ni, o_noise, o_scr, o_end = layout.work_layout(ncyl)
@@ -348,10 +353,10 @@ class Plant:
         if self._mode == "crank":
             return False
         mv = self.params.mean_value
-        u = self._u
-        n = self._x[layout.X_OMEGA] * RPM
+        u = self._u.tolist()  # Python floats: the same comparisons as on numpy scalars, cheaper
+        n = self._x[layout.X_OMEGA].item() * RPM
         fuel_ok = u[layout.U_INJ] > 0.5 and u[layout.U_FUEL] * 1e6 >= mv.min_fuel_mg_per_stroke
-        free = u[layout.U_SOLENOID] < 0.5 and self._aux[layout.A_PINION] != PINION_ENGAGED
+        free = u[layout.U_SOLENOID] < 0.5 and self._aux[layout.A_PINION].item() != PINION_ENGAGED
         if not (fuel_ok and free):
             return False
         if self._mode == "mean":
@@ -415,22 +420,22 @@ class Plant:
         computes them (same floats): t, engine speed, starter torque, starter current, starter
         energy, battery voltage and current, SoC, fuel [g], pinion engaged (0/1), peak cylinder
         pressure [bar], resolution is mean (0/1)."""
-        x, out = self._x.tolist(), self._out.tolist()
-        aux = self._aux
-        n = self.params.engine.cylinders
+        # three tolist() calls (the same Python floats as .item()) and the slots bound once: a numpy
+        # scalar read costs as much as converting a whole 14-slot array
+        x, out, aux = self._x.tolist(), self._out.tolist(), self._aux.tolist()
         return (
-            aux[layout.A_T].item(),
-            x[layout.X_OMEGA] * RPM,
-            out[layout.O_TAU_S],
-            out[layout.O_I_START],
-            x[layout.X_E_START],
-            out[layout.O_V_BAT],
-            out[layout.O_I_BAT],
-            x[layout.X_SOC],
-            x[layout.X_FUEL] * 1e3,
-            float(aux[layout.A_PINION].item() == PINION_ENGAGED),
-            max(x[layout.X_P0 : layout.X_P0 + n]) / 1e5,
-            float(self._resolution == "mean"),
+            aux[_A_T],
+            x[_X_OMEGA] * RPM,
+            out[_O_TAU_S],
+            out[_O_I_START],
+            x[_X_E_START],
+            out[_O_V_BAT],
+            out[_O_I_BAT],
+            x[_X_SOC],
+            x[_X_FUEL] * 1e3,
+            1.0 if aux[_A_PINION] == PINION_ENGAGED else 0.0,
+            max(x[_X_P0 : self._p_end]) / 1e5,
+            1.0 if self._resolution == "mean" else 0.0,
         )
 
     def true_state(self) -> TrueState:

@@ -406,23 +406,32 @@ class SupervisorNode:
         return d.signals if d is not None else _NO_SIGNALS
 
     def measurement(self, now: float) -> EngineMeasurement:
-        crank, elec = self._signals("PLANT_CRANK"), self._signals("PLANT_ELEC")
+        latest = self.monitor.latest
+        d = latest.get("PLANT_CRANK")
+        crank = d.signals if d is not None else _NO_SIGNALS
+        d = latest.get("PLANT_ELEC")
+        elec = d.signals if d is not None else _NO_SIGNALS
+        d = latest.get("ET1")
+        coolant = d.signals.get("EngCoolantTemp") if d is not None else None
+        d = latest.get("PLANT_MACHINE")
+        demand = d.signals.get("HydraulicDemand") if d is not None else None
         g, e = crank.get, elec.get
-        sync = _num(g("CrankSync"), 0.0) > 0.5
+        # each signal as _num takes it (float; the default when never received or "not available"), inlined
+        sync = (v := g("CrankSync")) is not None and float(v) > 0.5
         return frozen.build(  # every field, in declaration order (tests/system/test_frozen_records.py)
             EngineMeasurement,
             {
                 "t_s": now,
-                "crank_angle_deg": _num(g("CrankAngle"), math.nan) if sync else math.nan,
-                "engine_speed_rpm": _num(g("EngineSpeedHr"), 0.0),
-                "starter_current_A": _num(e("StarterCurrent"), 0.0),
-                "starter_speed_rpm": _num(e("StarterSpeed"), 0.0),
-                "solenoid_feedback": _num(e("SolenoidFb"), 0.0) > 0.5,
-                "battery_voltage_V": _num(e("BatteryVoltage"), math.nan),
-                "battery_current_A": _num(e("BatteryCurrent"), 0.0),
-                "coolant_temp_C": _num(self._signals("ET1").get("EngCoolantTemp"), math.nan),
-                "load_demand": _num(self._signals("PLANT_MACHINE").get("HydraulicDemand"), 0.0),
-                "pinion_engaged": _num(e("PinionEngaged"), 0.0) > 0.5,
+                "crank_angle_deg": (math.nan if (v := g("CrankAngle")) is None else float(v)) if sync else math.nan,
+                "engine_speed_rpm": 0.0 if (v := g("EngineSpeedHr")) is None else float(v),
+                "starter_current_A": 0.0 if (v := e("StarterCurrent")) is None else float(v),
+                "starter_speed_rpm": 0.0 if (v := e("StarterSpeed")) is None else float(v),
+                "solenoid_feedback": (v := e("SolenoidFb")) is not None and float(v) > 0.5,
+                "battery_voltage_V": math.nan if (v := e("BatteryVoltage")) is None else float(v),
+                "battery_current_A": 0.0 if (v := e("BatteryCurrent")) is None else float(v),
+                "coolant_temp_C": math.nan if coolant is None else float(coolant),
+                "load_demand": 0.0 if demand is None else float(demand),
+                "pinion_engaged": (v := e("PinionEngaged")) is not None and float(v) > 0.5,
             },
         )
 

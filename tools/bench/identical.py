@@ -7,8 +7,8 @@
 stores every recorded series, the supervisor's decisions in words and the bench figures
 (:func:`sim.report.run_metrics`), plus the receive counters of both nodes.  ``compare`` prints, per
 series, whether it is bit-identical, else the largest absolute difference and where; it exits 1 when
-any series differs by more than ``--atol`` (default 0: bit-identical) or any decision, figure or
-counter differs at all.
+any series differs by more than ``--atol`` (default 0: bit-identical; ``--roundoff SERIES=ATOL`` for
+one series) or any decision, figure or counter differs at all.
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ def dump(out: str, duration_s: float | None, only: str | None) -> None:
     np.savez_compressed(out, meta=np.array(json.dumps(meta)), **arrays)
 
 
-def compare(ref: str, new: str, atol: float) -> int:
+def compare(ref: str, new: str, atol: float, roundoff: dict[str, float] | None = None) -> int:
     a, b = np.load(ref), np.load(new)
     bad = 0
     ma, mb = json.loads(str(a["meta"])), json.loads(str(b["meta"]))
@@ -78,8 +78,9 @@ def compare(ref: str, new: str, atol: float) -> int:
         d[np.isnan(x) & np.isnan(y)] = 0.0
         i = int(np.nanargmax(d))
         rel = float(d[i] / max(abs(x[i]), 1e-300))
-        print(f"{'ROUNDOFF' if d[i] <= atol else 'DIFFERS'} {k}: max |diff| {d[i]:.3g} (rel {rel:.3g}) at row {i}, {int((d > 0).sum())} rows differ")
-        if not d[i] <= atol:
+        tol = (roundoff or {}).get(k.rsplit("|", 1)[-1], atol)
+        print(f"{'ROUNDOFF' if d[i] <= tol else 'DIFFERS'} {k}: max |diff| {d[i]:.3g} (rel {rel:.3g}) at row {i}, {int((d > 0).sum())} rows differ")
+        if not d[i] <= tol:
             bad += 1
     print(f"{same} of {len(keys)} series bit-identical; {len(ma)} cases' figures, decisions and counters {'identical' if bad == 0 else 'compared'}")
     return 1 if bad else 0
@@ -95,12 +96,17 @@ def main(argv: list[str] | None = None) -> int:
     c = sub.add_parser("compare")
     c.add_argument("ref")
     c.add_argument("new")
-    c.add_argument("--atol", type=float, default=0.0)
+    c.add_argument("--atol", type=float, default=0.0, help="largest difference allowed in any series (default 0: bit-identical)")
+    c.add_argument("--roundoff", action="append", default=[], metavar="SERIES=ATOL", help="a larger allowance for one series, e.g. soc_estimate=1e-12")
     args = p.parse_args(argv)
     if args.cmd == "dump":
         dump(args.out, args.duration_s, args.only)
         return 0
-    return compare(args.ref, args.new, args.atol)
+    try:
+        roundoff = {k: float(v) for k, v in (item.split("=", 1) for item in args.roundoff)}
+    except ValueError:
+        p.error("--roundoff takes SERIES=ATOL, e.g. soc_estimate=1e-12")
+    return compare(args.ref, args.new, args.atol, roundoff)
 
 
 if __name__ == "__main__":
