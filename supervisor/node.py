@@ -188,6 +188,7 @@ class SupervisorNode:
         self._prev_request = ""
         self._next_status_t = 0.0
         self._op_signals: dict[str, float | int | None] | None = None
+        self._op_key: tuple[float | int | None, ...] | None = None  # the controls of the last record built
         self._operator = _NO_OPERATOR
         # transmit saturation: the DBC's signal ranges, read once
         self._torque_range = self._range("SUP_ENGINE_CMD", "StarterTorqueCmd")
@@ -445,6 +446,10 @@ class SupervisorNode:
         op = self._signals("PLANT_OPERATOR")
         if op is not self._op_signals:
             g = op.get
+            key = (g("KeySwitch"), g("JoyLeftX"), g("JoyLeftY"), g("JoyRightX"), g("JoyRightY"), g("TravelLeft"), g("TravelRight"), g("LockLever"), g("SeatSwitch"))
+            if key == self._op_key:  # the same controls as the last frame's: the same record (the ESS
+                self._op_signals = op  # controller checks a record once, by identity)
+                return self._operator
             self._operator = OperatorControls(
                 int(_num(g("KeySwitch"), 0.0)),
                 _num(g("JoyLeftX"), 0.0),
@@ -457,6 +462,7 @@ class SupervisorNode:
                 bool(g("SeatSwitch")),
             )
             self._op_signals = op  # (only once converted: a frame that cannot be is tried again)
+            self._op_key = key
         return self._operator
 
     def tick(self, now_s: float | None = None) -> list[can.Message]:
