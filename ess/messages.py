@@ -15,6 +15,7 @@ counter, +1 per transmission (:class:`Transmitter`), and the E2E CRC in byte 0
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -270,6 +271,18 @@ class MessageCodec:
                 f"m = _M[{slot}]",
                 "if v == m[0]:",
                 "    word |= m[1]",
+            ]
+            if sd.scale == 1 and sd.offset == 0:
+                # an integer signal given an int (a step counter, a count, a state code): its raw
+                # value is the int itself (float, round and the clamp are identities for the ints
+                # of [lo, hi], which lie inside the raw range and the range check)
+                lo = max(math.ceil(sd.enc_lo), sd.raw_lo)
+                hi = min(math.floor(sd.enc_hi), sd.raw_hi)
+                body += [
+                    f"elif type(v) is int and {lo} <= v <= {hi}:",
+                    f"    word |= (v & {mask}) << {start}",
+                ]
+            body += [
                 "else:",
                 "    f = float(v)",
                 f"    if not ({sd.enc_lo!r} <= f <= {sd.enc_hi!r}): return None",

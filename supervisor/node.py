@@ -376,7 +376,8 @@ class SupervisorNode:
                     self._step_cand = None
                     self._plant_step = int(r.signals["PlantStep"])
                     self.now_s = self._step_time(self._plant_step)
-                r = frozen.build(Decoded, {"name": r.name, "timestamp": self.now_s, "signals": r.signals})
+                if r.timestamp != self.now_s:  # stamped with the node's time (in process it is the frame's already)
+                    r = frozen.build(Decoded, {"name": r.name, "timestamp": self.now_s, "signals": r.signals})
             else:
                 self.now_s = max(self.now_s, r.timestamp)
                 if r.name == "PLANT_CRANK":

@@ -146,8 +146,10 @@ def test_remembered_signals_and_payloads_equal_the_general_codec() -> None:
                 v = -0.0 if v == 0 else v
             elif r < 0.6:
                 v = math.nan
-            elif r < 0.65:
+            elif r < 0.62:
                 v = sd.maximum + 10 * sd.scale
+            elif r < 0.65:  # an int just outside (or at) the range: the integer path's bounds
+                v = rng.choice([int(math.floor(sd.maximum)) + rng.randrange(3), int(math.ceil(sd.minimum)) - rng.randrange(3)])
             elif r < 0.7 and sd.choices:
                 v = rng.choice(list(sd.choices.values()))
             else:
