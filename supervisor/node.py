@@ -188,12 +188,15 @@ class SupervisorNode:
         self._prev_request = ""
         self._next_status_t = 0.0
         self._op_signals: dict[str, float | int | None] | None = None
+        self._op_key: tuple[float | int | None, ...] | None = None  # the controls of the last record built
         self._operator = _NO_OPERATOR
         # transmit saturation: the DBC's signal ranges, read once
         self._torque_range = self._range("SUP_ENGINE_CMD", "StarterTorqueCmd")
         self._fuel_range = self._range("SUP_ENGINE_CMD", "FuelMassCmd")
         self._soc_range = self._range("SUP_ESS_STATUS", "SocEstimate")
         self._inhibit_signals = tuple((flag, inhibit_signal(flag)) for flag in InhibitReason if flag.name is not None and flag.value != 0)
+        self._inhibit_bits = tuple((int(flag), signal) for flag, signal in self._inhibit_signals)
+        self._inhibit_values: dict[int, dict[str, int]] = {}  # inhibit word -> its SUP_ESS_STATUS bits (a few words recur)
         self.now_s = 0.0
         self.last: TickRecord | None = None
         self.fault_reported = False
@@ -373,7 +376,8 @@ class SupervisorNode:
                     self._step_cand = None
                     self._plant_step = int(r.signals["PlantStep"])
                     self.now_s = self._step_time(self._plant_step)
-                r = frozen.build(Decoded, {"name": r.name, "timestamp": self.now_s, "signals": r.signals})
+                if r.timestamp != self.now_s:  # stamped with the node's time (in process it is the frame's already)
+                    r = frozen.build(Decoded, {"name": r.name, "timestamp": self.now_s, "signals": r.signals})
             else:
                 self.now_s = max(self.now_s, r.timestamp)
                 if r.name == "PLANT_CRANK":
@@ -404,23 +408,32 @@ class SupervisorNode:
         return d.signals if d is not None else _NO_SIGNALS
 
     def measurement(self, now: float) -> EngineMeasurement:
-        crank, elec = self._signals("PLANT_CRANK"), self._signals("PLANT_ELEC")
+        latest = self.monitor.latest
+        d = latest.get("PLANT_CRANK")
+        crank = d.signals if d is not None else _NO_SIGNALS
+        d = latest.get("PLANT_ELEC")
+        elec = d.signals if d is not None else _NO_SIGNALS
+        d = latest.get("ET1")
+        coolant = d.signals.get("EngCoolantTemp") if d is not None else None
+        d = latest.get("PLANT_MACHINE")
+        demand = d.signals.get("HydraulicDemand") if d is not None else None
         g, e = crank.get, elec.get
-        sync = _num(g("CrankSync"), 0.0) > 0.5
+        # each signal as _num takes it (float; the default when never received or "not available"), inlined
+        sync = (v := g("CrankSync")) is not None and float(v) > 0.5
         return frozen.build(  # every field, in declaration order (tests/system/test_frozen_records.py)
             EngineMeasurement,
             {
                 "t_s": now,
-                "crank_angle_deg": _num(g("CrankAngle"), math.nan) if sync else math.nan,
-                "engine_speed_rpm": _num(g("EngineSpeedHr"), 0.0),
-                "starter_current_A": _num(e("StarterCurrent"), 0.0),
-                "starter_speed_rpm": _num(e("StarterSpeed"), 0.0),
-                "solenoid_feedback": _num(e("SolenoidFb"), 0.0) > 0.5,
-                "battery_voltage_V": _num(e("BatteryVoltage"), math.nan),
-                "battery_current_A": _num(e("BatteryCurrent"), 0.0),
-                "coolant_temp_C": _num(self._signals("ET1").get("EngCoolantTemp"), math.nan),
-                "load_demand": _num(self._signals("PLANT_MACHINE").get("HydraulicDemand"), 0.0),
-                "pinion_engaged": _num(e("PinionEngaged"), 0.0) > 0.5,
+                "crank_angle_deg": (math.nan if (v := g("CrankAngle")) is None else float(v)) if sync else math.nan,
+                "engine_speed_rpm": 0.0 if (v := g("EngineSpeedHr")) is None else float(v),
+                "starter_current_A": 0.0 if (v := e("StarterCurrent")) is None else float(v),
+                "starter_speed_rpm": 0.0 if (v := e("StarterSpeed")) is None else float(v),
+                "solenoid_feedback": (v := e("SolenoidFb")) is not None and float(v) > 0.5,
+                "battery_voltage_V": math.nan if (v := e("BatteryVoltage")) is None else float(v),
+                "battery_current_A": 0.0 if (v := e("BatteryCurrent")) is None else float(v),
+                "coolant_temp_C": math.nan if coolant is None else float(coolant),
+                "load_demand": 0.0 if demand is None else float(demand),
+                "pinion_engaged": (v := e("PinionEngaged")) is not None and float(v) > 0.5,
             },
         )
 
@@ -434,6 +447,10 @@ class SupervisorNode:
         op = self._signals("PLANT_OPERATOR")
         if op is not self._op_signals:
             g = op.get
+            key = (g("KeySwitch"), g("JoyLeftX"), g("JoyLeftY"), g("JoyRightX"), g("JoyRightY"), g("TravelLeft"), g("TravelRight"), g("LockLever"), g("SeatSwitch"))
+            if key == self._op_key:  # the same controls as the last frame's: the same record (the ESS
+                self._op_signals = op  # controller checks a record once, by identity)
+                return self._operator
             self._operator = OperatorControls(
                 int(_num(g("KeySwitch"), 0.0)),
                 _num(g("JoyLeftX"), 0.0),
@@ -446,6 +463,7 @@ class SupervisorNode:
                 bool(g("SeatSwitch")),
             )
             self._op_signals = op  # (only once converted: a frame that cannot be is tried again)
+            self._op_key = key
         return self._operator
 
     def tick(self, now_s: float | None = None) -> list[can.Message]:
@@ -579,8 +597,13 @@ class SupervisorNode:
             "IdConflict": int(conflict),
             "InputUntrusted": int(untrusted),
         }
-        for flag, signal in self._inhibit_signals:
-            vals[signal] = int(bool(out.inhibit & flag))
+        word = int(out.inhibit)
+        bits = self._inhibit_values.get(word)
+        if bits is None:  # (integer bit tests: IntFlag's own & builds an enum member each time)
+            bits = {signal: int(bool(word & flag)) for flag, signal in self._inhibit_bits}
+            if len(self._inhibit_values) < 4096:  # bounded (16 bits: at most 65536 words)
+                self._inhibit_values[word] = bits
+        vals.update(bits)
         return self.tx.frame("SUP_ESS_STATUS", vals, now)
 
     def safe_frames(self, *, foreign_echo: bool = False) -> list[can.Message]:
