@@ -78,6 +78,9 @@ class StarterParams:
     start_attempts_max: int = param(1, 10)
     attempt_cooldown_s: float = param(0.0, 600.0)
     lockout_cooldown_s: float = param(0.0, 3600.0)
+    starter_feedback_release_s: float = param(
+        0.001, 1.0, doc="starter feedback (solenoid, pinion) this long after the node's last starter command is a starter nobody commanded"
+    )
 
 
 @dataclass(frozen=True)
@@ -92,6 +95,10 @@ class EngineParams:
     rundown_time_max_s: float = param(0.5, 60.0)
     unexpected_start_speed_rpm: float = param(
         0.0, 2500.0, doc="an engine the ESS does not turn, once run down to the pinion engagement speed, turning faster than this has started unexpectedly"
+    )
+    at_rest_time_s: float = param(0.0, 60.0, doc="at or below engine_stopped_speed_max_rpm this long, the engine is at rest (its run-down rocking is over)")
+    unexpected_start_at_rest_speed_rpm: float = param(
+        0.0, 2500.0, doc="an engine the ESS does not turn, once at rest, turning faster than this has started unexpectedly"
     )
 
 
@@ -164,6 +171,10 @@ class EssParams:
             (
                 st.pinion_engage_speed_max_rpm < e.unexpected_start_speed_rpm < e.idle_speed_min_rpm,
                 "need starter.pinion_engage_speed_max_rpm < engine.unexpected_start_speed_rpm < engine.idle_speed_min_rpm",
+            ),
+            (
+                e.engine_stopped_speed_max_rpm < e.unexpected_start_at_rest_speed_rpm <= e.unexpected_start_speed_rpm,
+                "need engine.engine_stopped_speed_max_rpm < engine.unexpected_start_at_rest_speed_rpm <= engine.unexpected_start_speed_rpm",
             ),
             (
                 st.starter_speed_max_rpm >= e.idle_speed_min_rpm,

@@ -39,14 +39,30 @@ Engine speed is watched in every state.  RUNNING / IDLE_COUNTDOWN: below the sta
 fault; STOPPING: still turning after the run-down time is a fault; CRANKING / HANDOVER: the start
 must reach idle in time; and in every state where the ESS does not turn the engine (KEY_OFF with
 the key on, STOPPING, STOPPED, START_FAILED, LOCKOUT), an engine that has run down to the pinion
-engagement speed and then turns faster than ``unexpected_start_speed_rpm`` has started
-unexpectedly (a forged command, a stuck starter): FAULT at that very step, no fuel, starter off,
-the reason in words.
+engagement speed and then turns faster than ``unexpected_start_speed_rpm`` - or, once it has been
+at rest (at most ``engine_stopped_speed_max_rpm`` for ``at_rest_time_s``: the run-down's rocking is
+over), faster than ``unexpected_start_at_rest_speed_rpm`` - has started unexpectedly (a forged
+command, a stuck starter): FAULT at that very step, no fuel, starter off, the reason in words.
+
+The starter itself is watched in every state but FAULT (and KEY_OFF with the key off, whose
+request is already "off" and which key off would leave again at once): starter feedback
+(``EssInputs.starter_feedback``: PLANT_ELEC SolenoidFb or PinionEngaged, fresh) while the node's
+last starter command (``starter_cmd_t_s``) is older than ``starter_feedback_release_s`` is a
+starter nobody here commanded - FAULT at that step, fuel off, starter off.  The rule is about the
+node's own commands, not the state: in CRANKING and HANDOVER the node commands the starter (so the
+feedback is its own), everywhere else - RUNNING, IDLE_COUNTDOWN, STOPPING, STOPPED, a re-fire,
+START_FAILED, LOCKOUT, KEY_OFF with the key on - it does not.  A new process (a supervisor
+restart, adoption, a conservative start) counts its own first inputs as its last command: it sends
+the safe command from its first tick, so a starter the previous process had commanded has released
+within the release time of that, and one that has not is stuck.
 
 An identifier conflict (``EssInputs.id_conflict``, set by the node while a frame with one of its
 own identifiers arrives from another sender) freezes the ESS decisions: no stop is begun
 (``INPUT_INVALID`` in the inhibit set), no automatic restart or re-fire is begun, a crank under
-way is failed, the starter and the pinion are not permitted (so a key start waits too).  The
+way is failed (and not retried by itself: the request that began it may have been the forger's, so
+the machine returns to STOPPED, or KEY_OFF for a key start, and cranks again only on a request seen
+afresh once the conflict has cleared and the cool-down has run), the starter and the pinion are
+not permitted (so a key start waits too).  The
 engine request stays what the state has: a running engine keeps running (stopping it is itself
 a decision, and a forger must not be able to stop the machine), a stopped engine stays stopped
 (fuel off) - key off still ends everything, and the unexpected-start and stall watches go on.
@@ -201,6 +217,9 @@ class EssController:
         self._no_stop_until_key_off = False  # conservative start (protection state unknown)
         self._restored: dict[str, object] | None = None  # the snapshot restore() took, until adopt()
         self._run_down = False  # the engine came down to the engagement speed in this still state
+        self._rest_since: float | None = None  # since when at or below the stopped speed (this still state)
+        self._at_rest = False  # at rest for at_rest_time_s in this still state
+        self._listen_t: float | None = None  # the first inputs this instance saw (its node's first safe command)
         self._conflict = False  # the identifier conflict of the last step (its words on each change)
 
     # ------------------------------------------------------------------ helpers
@@ -211,6 +230,7 @@ class EssController:
             self.state = state
             self._t_state = t
             self._run_down = False
+            self._rest_since, self._at_rest = None, False
 
     def _valid_operator(self, op: OperatorControls) -> bool:
         """:func:`_operator_valid`, once per operator record (it changes once per frame, not per step)."""
@@ -411,11 +431,25 @@ class EssController:
             f"{why}; crank attempt {self._attempts_this_start}/{self.p.starter.start_attempts_max} at {inp.engine_speed_rpm:.0f} rpm",
         )
 
-    def _fail_start(self, inp: EssInputs, events: list[str], why: str) -> None:
+    def _fail_start(self, inp: EssInputs, events: list[str], why: str, *, retry: bool = True) -> None:
+        """A failed attempt: cool-down, then a retry (START_FAILED), or LOCKOUT once the attempts are
+        used up.  ``retry`` False (a crank cut by an identifier conflict): no retry by itself - back
+        to STOPPED (an ESS restart; KEY_OFF for a key start), where only a request seen afresh
+        cranks again, after the cool-down."""
         self.failed_starts += 1
         self._crank_t0 = None
         self._cooldown_until = inp.t_s + self.p.starter.attempt_cooldown_s
-        if self._attempts_this_start >= self.p.starter.start_attempts_max:
+        if not retry and self._attempts_this_start < self.p.starter.start_attempts_max:
+            back = EssState.STOPPED if self._off_since is not None else EssState.KEY_OFF
+            self._pending, self._pending_t, self._withheld_logged = RestartReason.NONE, None, False
+            self._goto(
+                back,
+                inp.t_s,
+                events,
+                f"start failed ({why}); not retried: the request may have been forged - a new one is needed once the "
+                f"conflict has cleared, after the {self.p.starter.attempt_cooldown_s:.1f} s cool-down",
+            )
+        elif self._attempts_this_start >= self.p.starter.start_attempts_max:
             self._cooldown_until = inp.t_s + self.p.starter.lockout_cooldown_s
             self._goto(
                 EssState.LOCKOUT,
@@ -581,7 +615,7 @@ class EssController:
         if invalid or inp.inputs_stale:
             self._fail_start(inp, events, "inputs stale or invalid during the crank")
         elif inp.id_conflict:
-            self._fail_start(inp, events, "identifier conflict during the crank: starter off")
+            self._fail_start(inp, events, "identifier conflict during the crank: starter off", retry=False)
         elif inp.start_phase == StartPhase.FAILED:
             self._fail_start(inp, events, f"start manager reports failure at {speed:.0f} rpm")
         elif inp.start_phase == StartPhase.HANDOVER or speed >= p.engine.idle_speed_min_rpm:
@@ -625,22 +659,56 @@ class EssController:
 
     def _watch_unexpected_start(self, inp: EssInputs, events: list[str]) -> None:
         """A still state (the ESS does not turn the engine): run down to the engagement speed, then
-        turning faster than the unexpected-start speed is a FAULT (no fuel, starter off)."""
-        p, speed = self.p, inp.engine_speed_rpm
-        if self.state is EssState.KEY_OFF and inp.operator.key == KeySwitch.OFF:
-            self._run_down = False  # the driver's own run-down (key off); key off ends every fault anyway
-        elif speed <= p.starter.pinion_engage_speed_max_rpm:
+        turning faster than the unexpected-start speed - or, once at rest, faster than the at-rest
+        speed - is a FAULT (no fuel, starter off)."""
+        p, t, speed = self.p, inp.t_s, inp.engine_speed_rpm
+        e = p.engine
+        if abs(speed) <= e.engine_stopped_speed_max_rpm:  # (the tooth-pitch speed may read a rock-back negative)
+            if self._rest_since is None:
+                self._rest_since = t
+            if t - self._rest_since >= e.at_rest_time_s:
+                self._at_rest = True
+        else:
+            self._rest_since = None
+        if speed <= p.starter.pinion_engage_speed_max_rpm:
             self._run_down = True
-        elif self._run_down and speed > p.engine.unexpected_start_speed_rpm:
-            was = self.state.name
-            self._fault_request = "off"
-            self._goto(
-                EssState.FAULT,
-                inp.t_s,
-                events,
-                f"unexpected start: engine turning at {speed:.0f} rpm > {p.engine.unexpected_start_speed_rpm:.0f} rpm in {was} "
-                f"after it had run down, with no start commanded; fuel off, starter off, key off to reset",
-            )
+        if self._run_down and speed > e.unexpected_start_speed_rpm:
+            limit, how = e.unexpected_start_speed_rpm, "after it had run down"
+        elif self._at_rest and speed > e.unexpected_start_at_rest_speed_rpm:
+            limit, how = e.unexpected_start_at_rest_speed_rpm, f"after it had been at rest for {e.at_rest_time_s:.1f} s"
+        else:
+            return
+        was = self.state.name
+        self._fault_request = "off"
+        self._goto(
+            EssState.FAULT,
+            t,
+            events,
+            f"unexpected start: engine turning at {speed:.0f} rpm > {limit:.0f} rpm in {was} {how}, with no start commanded; "
+            f"fuel off, starter off, key off to reset",
+        )
+
+    def _watch_starter(self, inp: EssInputs, events: list[str]) -> None:
+        """Every state but FAULT: starter feedback with no starter command of the node's own within
+        the release time is a starter nobody here commanded - a FAULT (no fuel, starter off)."""
+        if not inp.starter_feedback:
+            return
+        t, release = inp.t_s, self.p.starter.starter_feedback_release_s
+        assert self._listen_t is not None  # (set before the watches run)
+        last = max(inp.starter_cmd_t_s, self._listen_t)
+        if t - last <= release:
+            return
+        ago = f"{t - inp.starter_cmd_t_s:.3f} s ago" if math.isfinite(inp.starter_cmd_t_s) else "never (this process)"
+        was = self.state.name
+        self._fault_request = "off"
+        self._goto(
+            EssState.FAULT,
+            t,
+            events,
+            f"starter engaged with no start commanded: PLANT_ELEC feedback (solenoid or pinion engaged) in {was} while this "
+            f"node's last starter command was {ago}, beyond the {release * 1e3:.0f} ms release time; fuel off, starter off, "
+            f"key off to reset",
+        )
 
     def _on_latched(self, inp: EssInputs, invalid: bool, events: list[str]) -> InhibitReason | None:  # noqa: ARG002
         """LOCKOUT / FAULT: only key off leaves (handled before the handlers)."""
@@ -693,8 +761,16 @@ class EssController:
                 else "identifier conflict cleared: ESS decisions resume"
             )
 
-        if not invalid and self.state in _ENGINE_STILL_STATES:
-            self._watch_unexpected_start(inp, events)
+        if self._listen_t is None:
+            self._listen_t = t
+        if not invalid and self.state is not EssState.FAULT:
+            if self.state is EssState.KEY_OFF and inp.operator.key == KeySwitch.OFF:
+                # the driver's own run-down; the request is "off" already, and key off ends every fault
+                self._run_down, self._rest_since, self._at_rest = False, None, False
+            else:
+                self._watch_starter(inp, events)
+                if self.state in _ENGINE_STILL_STATES:
+                    self._watch_unexpected_start(inp, events)
 
         st = self.state
         inh_handler = self._handlers[st](inp, invalid, events)
@@ -858,6 +934,7 @@ class EssController:
         if not math.isfinite(inp.engine_speed_rpm) or inp.operator.key not in _KEYS or (self._t_last is not None and inp.t_s < self._t_last):
             return None  # not yet: the caller holds the safe command and tries again next tick
         snap, self._restored = self._restored, None
+        self._listen_t = inp.t_s  # (the process's first usable inputs: its node sent the safe command until now)
         events: list[str] = []
         p, t, speed, key = self.p, inp.t_s, inp.engine_speed_rpm, inp.operator.key
         prev = EssState[str(snap["state"])] if snap is not None else None

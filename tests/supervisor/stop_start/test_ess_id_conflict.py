@@ -101,19 +101,63 @@ def test_key_start_from_key_off_is_refused_with_the_reason_and_cranks_once_clear
     assert out.state is EssState.CRANKING and out.starter_permitted
 
 
-def test_a_crank_under_way_is_failed_and_no_retry_begins_until_cleared() -> None:
+def _conflict_cut_crank(**request: object) -> tuple[EssController, float]:
     c, t = stopped()
-    out, t = _step(c, t, engine_speed_rpm=0.0, lock_lever_engaged=False, joystick_right_y=0.6, start_phase=StartPhase.IDLE)
-    assert out.state is EssState.CRANKING and out.starter_permitted
+    out, t = _step(c, t, engine_speed_rpm=0.0, lock_lever_engaged=False, joystick_right_y=0.6, start_phase=StartPhase.IDLE, **request)
+    assert out.state is EssState.CRANKING and out.starter_permitted and out.restarts == 1
     out, t = _step(c, t, engine_speed_rpm=150.0, lock_lever_engaged=False, start_phase=StartPhase.CRANKING, id_conflict=True)
-    assert out.state is EssState.START_FAILED and not out.starter_permitted and out.engine_request == "stop"
-    assert any("identifier conflict during the crank: starter off" in e for e in out.events)
+    # failed and not retried by itself: the request that began it may have been forged (issue 15:
+    # one forged PLANT_OPERATOR cranked, and the retry cranked again 5 s later, nobody at the controls)
+    assert out.state is EssState.STOPPED and not out.starter_permitted and out.engine_request == "stop"
+    assert out.failed_starts == 1 and out.start_attempts == 1
+    words = [e for e in out.events if "identifier conflict during the crank: starter off" in e]
+    assert len(words) == 1 and "CRANKING -> STOPPED" in words[0] and "not retried: the request may have been forged" in words[0]
+    return c, t
+
+
+def test_a_crank_cut_by_a_conflict_is_failed_and_not_retried_when_the_request_is_gone() -> None:
+    c, t = _conflict_cut_crank()
     t_fail = t
-    while t < t_fail + P.starter.attempt_cooldown_s + 1.0:  # past the cool-down: still no retry
-        out, t = _step(c, t, engine_speed_rpm=0.0, lock_lever_engaged=False, start_phase=StartPhase.IDLE, id_conflict=True)
-        assert out.state is EssState.START_FAILED and not out.pinion_engage_permitted
-    out, t = _step(c, t, engine_speed_rpm=0.0, lock_lever_engaged=False, start_phase=StartPhase.IDLE)
-    assert out.state is EssState.CRANKING and out.restart_reason is RestartReason.RETRY
+    # the genuine operator is at rest (lever engaged): nothing cranks, during the conflict or after it
+    while t < t_fail + 3 * P.starter.attempt_cooldown_s:
+        out, t = _step(c, t, engine_speed_rpm=0.0, start_phase=StartPhase.IDLE, id_conflict=t < t_fail + 1.0)
+        assert out.state is EssState.STOPPED and not out.starter_permitted and out.start_attempts == 1, out.events
+    assert out.restarts == 1
+
+
+def test_a_crank_cut_by_a_conflict_cranks_again_on_a_request_seen_afresh_after_the_cool_down() -> None:
+    c, t = _conflict_cut_crank()
+    t_fail = t
+    while t < t_fail + P.starter.attempt_cooldown_s - 1.5 * DT:  # the request holds, but the conflict, then the cool-down
+        out, t = _step(c, t, engine_speed_rpm=0.0, lock_lever_engaged=False, joystick_right_y=0.6, start_phase=StartPhase.IDLE,
+                       id_conflict=t < t_fail + 1.0)
+        assert out.state is EssState.STOPPED and not out.pinion_engage_permitted, out.events
+    out, t = _step(c, t, engine_speed_rpm=0.0, lock_lever_engaged=False, joystick_right_y=0.6, start_phase=StartPhase.IDLE)
+    assert out.state is EssState.CRANKING and out.restart_reason is RestartReason.LOCK_LEVER_RELEASED
+    assert out.start_attempts == 2 and out.restarts == 2  # a new request (attempt 2 of this start)
+
+
+def test_a_key_start_cut_by_a_conflict_goes_back_to_key_off_and_cranks_only_while_the_key_is_held() -> None:
+    c = EssController(P)
+    out = c.update(inputs(t_s=0.0, engine_speed_rpm=0.0, start_phase=StartPhase.IDLE))
+    out = c.update(inputs(t_s=DT, key=KeySwitch.START, engine_speed_rpm=0.0, start_phase=StartPhase.IDLE))
+    assert out.state is EssState.CRANKING
+    t = 2 * DT
+    out = c.update(inputs(t_s=t, key=KeySwitch.START, engine_speed_rpm=120.0, start_phase=StartPhase.CRANKING, id_conflict=True))
+    assert out.state is EssState.KEY_OFF and out.engine_request == "off" and out.failed_starts == 1
+    while t < 2 * DT + P.starter.attempt_cooldown_s + 1.0:  # key released: no crank
+        out, t = _step(c, t, engine_speed_rpm=0.0, start_phase=StartPhase.IDLE)
+        assert out.state is EssState.KEY_OFF and out.start_attempts == 1
+    out, t = _step(c, t, key=KeySwitch.START, engine_speed_rpm=0.0, start_phase=StartPhase.IDLE)
+    assert out.state is EssState.CRANKING and out.start_attempts == 2
+
+
+def test_the_last_attempt_cut_by_a_conflict_is_a_lockout() -> None:
+    c = EssController(params(**{"starter.start_attempts_max": 1}))
+    c.update(inputs(t_s=0.0, engine_speed_rpm=0.0, start_phase=StartPhase.IDLE))
+    assert c.update(inputs(t_s=DT, key=KeySwitch.START, engine_speed_rpm=0.0, start_phase=StartPhase.IDLE)).state is EssState.CRANKING
+    out = c.update(inputs(t_s=2 * DT, key=KeySwitch.START, engine_speed_rpm=120.0, start_phase=StartPhase.CRANKING, id_conflict=True))
+    assert out.state is EssState.LOCKOUT and out.engine_request == "off"
 
 
 def test_a_crank_handover_loses_the_starter_keeps_the_start_fuel_and_may_still_become_ready() -> None:

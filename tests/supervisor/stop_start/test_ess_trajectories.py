@@ -57,6 +57,9 @@ def _walk(seed: int) -> tuple[list[str], str, set[str]]:
     next_change = 0.0
     idle_for = 0.0
     key_plan: list[KeySwitch] = []
+    # the starter feedback: the crude solenoid follows the node's command (the node ticks every
+    # 2 ms inside a step, so its last starter command is 2 ms before the next step), or is stuck
+    cmd_on, cmd_t, stuck = False, -math.inf, False
     for k in range(STEPS):
         t = round(t + DT, 10)
         # the driver: a latched or keyed-off machine gets a key cycle (off, start, run) after a while
@@ -73,6 +76,7 @@ def _walk(seed: int) -> tuple[list[str], str, set[str]]:
             next_change = t + pick((0.3, 1.0, 3.0, 8.0, 15.0))
             r = rng.random() * 1.4  # above 1: a quiet regime (everything nominal)
             env.update(joystick_left_y=0.0, travel_left=0.0, inputs_stale=False, inputs_invalid=False, id_conflict=False)
+            stuck = False
             if r < 0.25:
                 env["joystick_left_y" if r < 0.15 else "travel_left"] = pick((0.05, 0.3, -0.8))
             elif r < 0.32:
@@ -104,20 +108,25 @@ def _walk(seed: int) -> tuple[list[str], str, set[str]]:
             elif r < 0.83:
                 speed = pick((300.0, 0.0))  # a stall / a speed glitch
             elif r < 0.845 and c.state in (EssState.STOPPED, EssState.KEY_OFF, EssState.START_FAILED):
-                speed = pick((260.0, 150.0, 600.0))  # something turns the engine
+                speed = pick((260.0, 150.0, 600.0))  # something turns the engine (600: a stuck starter, its feedback on)
+                stuck = speed == 600.0
             elif r < 0.90:  # the supervisor restarts: its snapshot, a gap, then adoption
                 snap = c.snapshot(t)
                 gap = pick((0.2, 2.0, 30.0))
                 c = EssController(P)
                 c.restore(snap if rng.random() < 0.85 else None, t + gap, conservative=rng.random() < 0.1)
                 t = round(t + gap, 10)
+                cmd_on, cmd_t = False, -math.inf  # a new process: no command of its own yet (the plant went safe)
                 for _ in range(3):
-                    adopted = c.adopt(inputs(t_s=t, engine_speed_rpm=speed, start_phase=phase, **env))
+                    adopted = c.adopt(inputs(t_s=t, engine_speed_rpm=speed, start_phase=phase, starter_feedback=stuck, **env))
                     if adopted is not None:
                         words += [f"{k} adopt {w}" for w in adopted]
                         break
                     t = round(t + DT, 10)
-        out = c.update(inputs(t_s=t, engine_speed_rpm=speed, start_phase=phase, **env))
+        out = c.update(inputs(t_s=t, engine_speed_rpm=speed, start_phase=phase, starter_feedback=cmd_on or stuck, starter_cmd_t_s=cmd_t, **env))
+        cmd_on = out.starter_permitted and out.engine_request == "start"
+        if cmd_on:
+            cmd_t = round(t + DT - 0.002, 10)
         seen.add(out.state.name)
         digest.update(
             repr(
