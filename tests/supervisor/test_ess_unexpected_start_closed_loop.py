@@ -1,8 +1,9 @@
 """Issue 15, in the closed loop with the real plant: a forger replaces the supervisor's
 ``SUP_ENGINE_CMD`` while the ESS has the engine stopped (the genuine counter, a valid CRC, the
-solenoid, the ESS starter at full torque and the fuel on).  The supervisor, which never looked at
-the engine speed in STOPPED before, raises the unexpected-start FAULT within 100 ms of the engine
-passing the configured speed, and from then on its own command has no fuel and no starter."""
+solenoid, the ESS starter at full torque and the fuel on).  The supervisor sees the starter
+feedback (PLANT_ELEC SolenoidFb) with no starter command of its own and raises the FAULT within
+one PLANT_ELEC period of the first forged command - before the engine turns - and from then on
+its own command has no fuel and no starter."""
 
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ def test_a_forged_crank_of_an_ess_stopped_engine_is_an_unexpected_start_fault_wi
     pn, sup = build(stop_start_cycle_operator(op), initial=initial_conditions("stop-start-cycle", op))
     codec = sup.codec
     md = codec.by_name["SUP_ENGINE_CMD"]
-    limit = sup.ess.p.engine.unexpected_start_speed_rpm
+    turning = sup.ess.p.engine.engine_stopped_speed_max_rpm
     log: dict[str, float] = {}
     genuine_after: list[dict[str, float]] = []
     tick = sup.tick
@@ -54,15 +55,19 @@ def test_a_forged_crank_of_an_ess_stopped_engine_is_an_unexpected_start_fault_wi
     def watch(s, p) -> None:
         t = p.step_k * p.dt
         r = p.last_readings
-        if "forge" in log and "cross" not in log and r is not None and r.engine_speed_rpm > limit:
-            log["cross"] = t
+        if "forge" in log and "turn" not in log and r is not None and r.engine_speed_rpm > turning:
+            log["turn"] = t
         if s.ess.state is EssState.FAULT and "fault" not in log:
             log["fault"] = t
+            log["words"] = " ".join(s.last.events) if s.last is not None else ""  # type: ignore[assignment]
 
     run_closed_loop(pn, sup, 16.0, record_every=1, on_record=watch, stop_when=lambda s, p: p.step_k * p.dt > log.get("fault", 1e9) + 1.0)
-    assert {"stopped", "forge", "cross", "fault"} <= set(log), log
-    assert log["fault"] - log["cross"] <= 0.100, log  # the issue's bound
-    assert log["fault"] - log["cross"] <= 2 * pn.dt + 1e-9, log  # in fact: the next control step
+    assert {"stopped", "forge", "turn", "fault"} <= set(log), log
+    assert "starter engaged with no start commanded" in log["words"], log  # type: ignore[operator]
+    assert log["fault"] - log["turn"] <= 0.100, log  # the issue's bound
+    assert log["fault"] < log["turn"], log  # in fact: before the engine turned (the pinion meshes 30 ms after the solenoid)
+    elec = codec.by_name["PLANT_ELEC"].cycle_time_s
+    assert log["fault"] - log["forge"] <= elec + 2 * pn.dt + 1e-9, log  # the first PLANT_ELEC frame that shows it
     assert sup.ess.state is EssState.FAULT
     assert genuine_after and all(v["InjectionEnable"] == 0 and v["SolenoidCmd"] == 0 and v["StarterTorqueCmd"] == 0 for v in genuine_after)
-    print(f"forged crank at {log['forge']:.3f} s, engine past {limit:.0f} rpm at {log['cross']:.3f} s, FAULT at {log['fault']:.3f} s")
+    print(f"forged crank at {log['forge']:.3f} s, engine past {turning:.0f} rpm at {log['turn']:.3f} s, FAULT at {log['fault']:.3f} s")

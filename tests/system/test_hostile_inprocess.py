@@ -18,22 +18,29 @@ def test_forged_command_stream_detected_by_both_within_5_frames_and_never_drives
     assert m["starter_or_solenoid_periods"] <= 5 and m["fuel_enabled_periods"] <= 5
     assert m["max_speed_rpm"] < F.DRIVEN_RPM  # the engine is never driven by the forged stream
     assert m["plant_rejected"]["counter_repeat"] >= 5 and m["plant_untrusted_steps"] > 0
-    assert r.detected and r.safe_state and "ESS STOPPED" in r.engine
+    # the few forged periods the plant obeyed show as starter feedback the supervisor never
+    # commanded: a FAULT (fuel off, starter off) within 100 ms - the engine never turned
+    assert m["supervisor_fault_after_first_forged_ms"] is not None and m["supervisor_fault_after_first_forged_ms"] <= 100.0
+    assert r.detected and r.safe_state and "ESS FAULT" in r.engine
 
 
-def test_one_forged_operator_frame_is_detected_and_cranks_nothing() -> None:
-    r = F.case_forged_operator(False, attack_s=0.5, after_s=1.5)
-    assert r.measured["forged_frames"] == 1 and r.measured["plant_conflicts"] == 1
-    assert r.detection["plant"]["frames"] == 1 and r.detection["supervisor"]["frames"] == 1
-    assert r.measured["max_speed_rpm"] < F.DRIVEN_RPM  # no crank turned the engine
-
-
-def test_a_forged_operator_stream_at_the_operator_period_is_detected() -> None:
-    r = F.case_forged_operator(True, attack_s=1.0, after_s=0.5)
-    assert r.detection["plant"]["frames"] == 1
-    assert r.detection["supervisor"]["frames"] is not None and r.detection["supervisor"]["frames"] <= 5
-    assert r.measured["supervisor_untrusted"].get("PLANT_OPERATOR") == 1
-    assert r.measured["max_speed_rpm"] < F.DRIVEN_RPM
+@pytest.mark.parametrize("stream", [False, True], ids=["one frame", "stream at the operator period"])
+def test_a_forged_operator_is_detected_within_2_periods_and_the_solenoid_is_not_commanded_beyond_5(stream: bool) -> None:
+    """The plant reports a new identifier conflict on PLANT_MACHINE at once: the supervisor holds
+    its safe side within 1-2 periods.  The crank the forged frame began (before the supervisor heard
+    of the conflict) is failed and not retried: the run goes past the 5 s start cool-down, and the
+    solenoid is commanded for no more than 5 periods in all."""
+    r = F.case_forged_operator(stream, attack_s=1.0, after_s=6.5)
+    m = r.measured
+    assert m["plant_conflicts"] == m["forged_frames"] and m["forged_frames"] == (20 if stream else 1)
+    assert r.detection["plant"]["frames"] == 1 and r.detection["plant"]["ms"] == 0.0
+    assert r.detection["supervisor"]["frames"] == 1 and r.detection["supervisor"]["ms"] <= 2 * F.DT_S * 1e3
+    assert m["starter_periods"] <= 5 and m["supervisor_starter_periods"] <= 5
+    assert m["max_speed_rpm"] < F.DRIVEN_RPM  # no crank turned the engine
+    assert m["end_state"] == "STOPPED" and m["failed_starts"] == 1  # failed once, never retried
+    if stream:
+        assert m["supervisor_untrusted"].get("PLANT_OPERATOR") == 1
+    assert r.detected and r.safe_state
 
 
 @pytest.mark.parametrize("jump", [30000, 17, -5])
@@ -78,10 +85,19 @@ def test_a_can_fd_frame_is_rejected_with_its_own_reason() -> None:
     assert r.measured["rejected"] == {"fd_frame": 1}
 
 
-def test_the_stopped_with_turning_engine_case_runs_and_reports() -> None:
-    """Its verdict (unexpected-start FAULT within 100 ms) belongs to the state machine; here the
-    case must run, turn the engine and report whatever the ESS did."""
-    r = F.case_stopped_engine_turning(turn_s=0.5)
-    assert r.measured["turn_t_s"] is not None
-    assert r.measured["ess_state"] in {"STOPPED", "FAULT", "CRANKING", "HANDOVER", "RUNNING", "START_FAILED", "LOCKOUT"}
-    assert r.detected == (r.measured["fault_latency_s"] is not None)
+@pytest.mark.parametrize("feedback", [True, False], ids=["starter feedback", "speed only"])
+def test_stopped_with_a_turning_engine_is_a_fault_within_100_ms(feedback: bool) -> None:
+    """A stuck actuator (solenoid, ESS starter torque, injection) turns the ESS-stopped engine: the
+    starter feedback makes it a FAULT before the engine turns; with the feedback reading 0 the
+    at-rest speed rule does, within 100 ms of the engine starting to turn.  From then on the
+    supervisor's own command has no solenoid, torque or fuel (the actuator ignores it)."""
+    r = F.case_stopped_engine_turning(turn_s=0.5, feedback=feedback)
+    m = r.measured
+    assert m["turn_t_s"] is not None and m["ess_state"] == "FAULT"
+    assert m["fault_after_turn_s"] <= 0.100
+    if feedback:
+        assert m["fault_after_turn_s"] < 0.0 and "starter engaged with no start commanded" in m["fault_words"][0]
+    else:
+        assert "after it had been at rest" in m["fault_words"][0]
+    assert m["unsafe_commands_after_fault"] == 0
+    assert r.detected and r.safe_state

@@ -64,6 +64,8 @@ class ThirdSender:
         self._pn_rx = pn.on_frame
         self._sup_rx = sup.on_frame
         self.react: Callable[[can.Message, str], list[can.Message]] | None = None
+        #: a fault on the way to the supervisor (not a third sender): each genuine plant frame as it arrives
+        self.alter_to_sup: Callable[[can.Message], can.Message] | None = None
         self.injected = 0
         pn.on_frame = self._to_plant  # type: ignore[method-assign]
         sup.on_frame = self._to_sup  # type: ignore[method-assign]
@@ -76,7 +78,7 @@ class ThirdSender:
         return r
 
     def _to_sup(self, msg: can.Message) -> object:  # a plant frame on the bus
-        r = self._sup_rx(msg)
+        r = self._sup_rx(msg if self.alter_to_sup is None else self.alter_to_sup(msg))
         if self.react is not None:
             for f in self.react(msg, "PLANT"):
                 self.inject(f)
@@ -204,8 +206,17 @@ def case_forged_engine_cmd(attack_s: float = 2.0, after_s: float = 2.0) -> CaseR
 
     ts.react = counting
     watch = _Watch()
+    t_first: list[float] = []
+    t_fault: list[float] = []
 
-    run_closed_loop(pn, sup, attack_s, on_record=watch)
+    def on_record(s: SupervisorNode, p: PlantNode) -> None:
+        watch(s, p)
+        if sent and not t_first:
+            t_first.append(p.t_s)
+        if t_first and not t_fault and s.last is not None and s.last.ess.state == EssState.FAULT:
+            t_fault.append(p.t_s)
+
+    run_closed_loop(pn, sup, attack_s, on_record=on_record)
     attack_rows = len(watch.rows)
     driven = watch.count(2)  # periods the actuators had solenoid/starter on (the genuine command says off)
     fuel = watch.count(3)
@@ -214,6 +225,7 @@ def case_forged_engine_cmd(attack_s: float = 2.0, after_s: float = 2.0) -> CaseR
     run_closed_loop(pn, sup, after_s, on_record=watch)
     end_state = EssState(sup.last.ess.state).name if sup.last else "?"
     detected = first["plant"] is not None and first["supervisor"] is not None
+    fault_ms = round((t_fault[0] - t_first[0]) * 1e3, 1) if t_fault and t_first else None
     return CaseResult(
         "forged SUP_ENGINE_CMD stream (counter+1) while ESS STOPPED",
         "in-process",
@@ -221,7 +233,8 @@ def case_forged_engine_cmd(attack_s: float = 2.0, after_s: float = 2.0) -> CaseR
         {k: {"frames": v, "ms": _ms(v, DT_S)} for k, v in first.items()},
         driven <= 5 and max_speed < DRIVEN_RPM,
         f"starter/solenoid on {driven} of {attack_rows} periods, fuel enabled {fuel}; plant actuators safe while untrusted; "
-        f"supervisor: id conflict, starter withheld",
+        f"supervisor: id conflict, starter withheld, "
+        + (f"FAULT {fault_ms:g} ms after the first forged frame (the starter feedback of the forged periods)" if fault_ms is not None else "no FAULT"),
         f"max {max_speed:.0f} rpm during the attack; ESS {end_state} {after_s:g} s after it, {pn.plant.engine_speed_rpm():.0f} rpm",
         {
             "starter_or_solenoid_periods": driven,
@@ -231,6 +244,7 @@ def case_forged_engine_cmd(attack_s: float = 2.0, after_s: float = 2.0) -> CaseR
             "plant_rejected": pn.rx.rejected_by_reason(),
             "supervisor_conflicts": sup.rx.conflicts_total,
             "plant_untrusted_steps": pn.untrusted_steps,
+            "supervisor_fault_after_first_forged_ms": fault_ms,
         },
     )
 
@@ -239,10 +253,11 @@ def case_forged_engine_cmd(attack_s: float = 2.0, after_s: float = 2.0) -> CaseR
 FORGED_OPERATOR = {"LockLever": 0, "JoyRightY": 0.6}
 
 
-def case_forged_operator(stream: bool, attack_s: float = 1.0, after_s: float = 3.0) -> CaseResult:
+def case_forged_operator(stream: bool, attack_s: float = 1.0, after_s: float = 7.0) -> CaseResult:
     """One forged PLANT_OPERATOR (right id, counter + 1, valid CRC: lever released, boom lever
     pulled) - or a stream of them answering each genuine one at the operator period - while the
-    ESS has the engine stopped and nobody is at the controls."""
+    ESS has the engine stopped and nobody is at the controls.  ``after_s`` runs past the start
+    cool-down (config/ess.toml, 5 s), so a retry of the crank the forged frame began would show."""
     pn, sup = stopped_machine()
     ts = ThirdSender(pn, sup)
     op_id = sup.codec.by_name["PLANT_OPERATOR"].frame_id
@@ -270,9 +285,23 @@ def case_forged_operator(stream: bool, attack_s: float = 1.0, after_s: float = 3
             first["supervisor"] = sent
             t_at["supervisor"] = p.t_s
 
-    run_closed_loop(pn, sup, attack_s, on_record=on_record)
+    sup_cmd = [0]  # ticks whose own supervisor command had the solenoid or starter torque on
+
+    def commanded(s: SupervisorNode) -> None:
+        c = s.last.command if s.last is not None else None
+        sup_cmd[0] += bool(c is not None and (c.solenoid or c.starter_torque_cmd_Nm > 0.0))
+
+    def during(s: SupervisorNode, p: PlantNode) -> None:
+        on_record(s, p)
+        commanded(s)
+
+    def after(s: SupervisorNode, p: PlantNode) -> None:
+        watch(s, p)
+        commanded(s)
+
+    run_closed_loop(pn, sup, attack_s, on_record=during)
     ts.react = None
-    run_closed_loop(pn, sup, after_s, on_record=watch)
+    run_closed_loop(pn, sup, after_s, on_record=after)
     cranked = watch.count(2)
     max_speed = watch.max_speed
     # ms: from the first forged frame to the tick at which the node's verdict stood (sim time)
@@ -283,10 +312,12 @@ def case_forged_operator(stream: bool, attack_s: float = 1.0, after_s: float = 3
         "in-process",
         first["plant"] is not None or first["supervisor"] is not None,
         det,
-        max_speed < DRIVEN_RPM,
-        f"starter/solenoid on {cranked} periods; supervisor conflict ticks {watch.count(5)}",
-        f"max {max_speed:.0f} rpm; ESS {end_state} at the end",
-        {"forged_frames": sent, "max_speed_rpm": round(max_speed, 1), "starter_periods": cranked,
+        max_speed < DRIVEN_RPM and cranked <= 5,
+        f"starter/solenoid on {cranked} periods (supervisor commanded {sup_cmd[0]}) in {attack_s + after_s:g} s; "
+        f"supervisor conflict ticks {watch.count(5)}",
+        f"max {max_speed:.0f} rpm; ESS {end_state} {after_s:g} s after the attack",
+        {"forged_frames": sent, "max_speed_rpm": round(max_speed, 1), "starter_periods": cranked, "supervisor_starter_periods": sup_cmd[0],
+         "end_state": end_state, "failed_starts": sup.last.ess.failed_starts if sup.last else None,
          "plant_conflicts": pn.rx.conflicts_total, "supervisor_untrusted": dict(sup.rx.untrusted_events),
          "supervisor_rejected": sup.rx.rejected_by_reason()},
     )
@@ -529,42 +560,88 @@ def _fd(ts: ThirdSender, msg: can.Message) -> can.Message:
     return f
 
 
-def case_stopped_engine_turning(turn_s: float = 1.0) -> CaseResult:
-    """STOPPED with a turning engine: an actuator fault (a stuck solenoid and injector, not a frame)
-    turns the engine while the ESS has it stopped; an unexpected start should be a FAULT within 100 ms."""
+def case_stopped_engine_turning(turn_s: float = 1.0, *, feedback: bool = True) -> CaseResult:
+    """STOPPED with a turning engine: an actuator fault (a stuck solenoid, ESS starter torque and
+    injector - not a frame) turns the engine while the ESS has it stopped; it must be a FAULT
+    within 100 ms of the engine starting to turn, and the supervisor's commands safe from then on.
+
+    ``feedback`` False: the PLANT_ELEC starter feedback (SolenoidFb, PinionEngaged) reads 0 on the
+    way to the supervisor (a broken feedback wire), so only the engine speed can tell."""
     pn, sup = stopped_machine()
     stuck = ActuatorCommand(solenoid=True, starter_mode="torque", starter_torque_cmd_Nm=40.0, injection_enable=True, fuel_mass_mg_per_stroke=40.0)
     orig_step = pn.step
+    t_onset: list[float] = []
     t_turn: list[float] = []
     t_fault: list[float] = []
+    words: list[str] = []
+    unsafe_after = 0  # supervisor ticks after the FAULT whose own command had solenoid, starter torque or fuel
     # turning: beyond the speed below which the ESS calls the engine stopped (config/ess.toml)
     threshold = sup.ess.p.engine.engine_stopped_speed_max_rpm
+    ts = ThirdSender(pn, sup)
+    if not feedback:
+        md = sup.codec.by_name["PLANT_ELEC"]
+
+        def no_feedback(msg: can.Message) -> can.Message:
+            if msg.arbitration_id != md.frame_id:
+                return msg
+            v = ts.values_of(msg)
+            v.update(SolenoidFb=0, PinionEngaged=0)
+            return ts.forge("PLANT_ELEC", v, int(v[COUNTER_SIGNAL]), msg.timestamp)  # the same counter: a sensor fault
+
+        ts.alter_to_sup = no_feedback
 
     def stuck_step(periods: int = 1) -> list[can.Message]:
+        t_onset or t_onset.append(pn.t_s)
         pn._pending = stuck  # the actuators do this whatever the command says
         return orig_step(periods)
 
     pn.step = stuck_step  # type: ignore[method-assign]
 
     def on_record(s: SupervisorNode, p: PlantNode) -> None:
+        nonlocal unsafe_after
         if not t_turn and abs(p.plant.engine_speed_rpm()) > threshold:
             t_turn.append(p.t_s)
-        if t_turn and not t_fault and s.last is not None and s.last.ess.state == EssState.FAULT:
+        last = s.last
+        if last is None:
+            return
+        if not t_fault and last.ess.state == EssState.FAULT:
             t_fault.append(p.t_s)
+            words.extend(e for e in last.events if "FAULT" in e)
+        elif t_fault:
+            c = last.command
+            unsafe_after += bool(c.solenoid or c.starter_torque_cmd_Nm > 0.0 or c.injection_enable)
 
     run_closed_loop(pn, sup, turn_s, on_record=on_record)
     state = EssState(sup.last.ess.state).name
-    latency = (t_fault[0] - t_turn[0]) if t_turn and t_fault else None
+    from_turn = (t_fault[0] - t_turn[0]) if t_turn and t_fault else None
+    from_onset = (t_fault[0] - t_onset[0]) if t_onset and t_fault else None
+    ok = t_fault != [] and (not t_turn or t_fault[0] - t_turn[0] <= 0.1) and unsafe_after == 0
+    if from_turn is None:
+        det: dict[str, Any] = {"supervisor": {"frames": None, "ms": None}}
+    else:
+        # frames: control periods (PLANT_CRANK frames) from the start of turning, 0 when the FAULT came first
+        det = {"supervisor": {"frames": max(0, int(round(from_turn / DT_S))), "ms": round(max(0.0, from_turn) * 1e3, 1)}}
+    how = "starter feedback" if feedback else "engine speed only (feedback reads 0)"
+    when = (
+        "no FAULT"
+        if from_onset is None
+        else f"FAULT {from_onset * 1e3:.0f} ms after the actuator fault, "
+        + (f"{-from_turn * 1e3:.0f} ms before the engine turned" if from_turn is not None and from_turn < 0 else f"{(from_turn or 0.0) * 1e3:.0f} ms after it began to turn")
+    )
     return CaseResult(
-        "ESS STOPPED, engine turned by a stuck actuator",
+        f"ESS STOPPED, engine turned by a stuck actuator ({how})",
         "in-process",
-        latency is not None,
-        {"supervisor": {"frames": None if latency is None else int(round(latency / DT_S)), "ms": None if latency is None else round(latency * 1e3, 1)}},
-        latency is not None and latency <= 0.1,
-        f"ESS state {state} {turn_s:g} s after the engine started turning",
-        f"engine {pn.plant.engine_speed_rpm():.0f} rpm (the actuator fault keeps it running in this case)",
-        {"ess_state": state, "turn_t_s": t_turn[0] if t_turn else None, "fault_latency_s": latency, "threshold_rpm": threshold},
-        "" if latency is not None else "no unexpected-start fault on this branch: the state-machine part (supervisor/stop_start) is another helper's",
+        t_fault != [],
+        det,
+        ok,
+        f"{when}; supervisor's own command safe (no solenoid, torque or fuel) on every tick after it: {unsafe_after == 0}",
+        f"engine {pn.plant.engine_speed_rpm():.0f} rpm at {turn_s:g} s (the stuck actuator fuels it; the supervisor commands fuel off, "
+        f"it cannot open the circuit); ESS {state}",
+        {"ess_state": state, "onset_t_s": t_onset[0] if t_onset else None, "turn_t_s": t_turn[0] if t_turn else None,
+         "fault_t_s": t_fault[0] if t_fault else None, "fault_after_turn_s": from_turn, "fault_after_onset_s": from_onset,
+         "threshold_rpm": threshold, "unsafe_commands_after_fault": unsafe_after, "fault_words": words, "feedback": feedback},
+        "a stuck actuator with fuel keeps the engine running: the supervisor can only command starter and fuel off on the bus "
+        "(it does, and latches FAULT); opening the starter and fuel circuits needs a relay outside the bus",
     )
 
 
@@ -579,4 +656,5 @@ IN_PROCESS_CASES: dict[str, Callable[[], CaseResult]] = {
     "bad_crc_flood_powerup": case_bad_crc_flood_powerup,
     "fd_frame": case_fd_frame,
     "stopped_engine_turning": case_stopped_engine_turning,
+    "stopped_engine_turning_no_feedback": lambda: case_stopped_engine_turning(feedback=False),
 }
