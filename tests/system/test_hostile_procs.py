@@ -1,6 +1,7 @@
 """Issue 15 across processes: plant, supervisor and a forger on udp_multicast in a private network
-namespace (tools/faults/procs.py).  The forger answers each genuine SUP_ENGINE_CMD with its own
-(counter + 1, valid CRC, starter and fuel on) once the ESS has the engine stopped."""
+namespace (tools/faults/procs.py): the forger answers each genuine SUP_ENGINE_CMD with its own
+(counter + 1, valid CRC, starter and fuel on) once the ESS has the engine stopped; or forges
+PLANT_OPERATOR (one frame, a stream at the operator period); or floods PLANT_CRANK's identifier."""
 
 from __future__ import annotations
 
@@ -24,6 +25,8 @@ def test_the_forged_command_stream_across_processes_is_a_conflict_and_drives_not
     assert m["plant_rx_rejected"].get("counter_repeat", 0) >= 5 and m["plant_untrusted_steps"] > 0
     assert m["starter_or_solenoid_periods"] <= 5 and m["fuel_enabled_periods"] <= 5
     assert m["max_speed_after_stop_rpm"] < 100.0
+    # the forged periods the plant obeyed show as starter feedback nobody here commanded: FAULT
+    assert m["ess_after_stop"][:1] == ["FAULT"] and m["supervisor_last_state"] == "FAULT"
     assert r.detected and r.safe_state
 
 
@@ -39,3 +42,25 @@ def test_a_crank_flood_across_processes_is_rejected_and_counted_and_nobody_exits
     assert set(rej) <= {"bad_crc", "implausible_time", "counter_jump", "counter_repeat", "implausible"}
     assert m["time_resyncs"] == 0  # the time base never moved
     assert m["min_speed_after_1s_rpm"] > 700.0 and m["last_state"] == "RUNNING"
+
+
+@pytest.mark.parametrize("stream", [False, True], ids=["one frame", "stream at the operator period"])
+def test_a_forged_operator_across_processes_is_a_conflict_and_cranks_at_most_one_period(tmp_path, stream: bool) -> None:
+    """The plant reports the conflict on PLANT_MACHINE at once; whether the supervisor acts on the
+    forged frame first depends on the frames' order on the bus: if it does, the crank it began ends
+    within 2 periods, and it is never retried (the run goes 6.5 s past the forged frame, beyond the
+    5 s cool-down)."""
+    from tools.faults.procs import run_operator_case
+
+    r = run_operator_case(tmp_path, stream=stream, duration_s=20.0)
+    m = r.measured
+    assert m["plant_rc"] == 0 and m["supervisor_rc"] == 0
+    n = 20 if stream else 1
+    assert m["forger"]["forged_frames"] == n and m["plant_id_conflicts"] == {"PLANT_OPERATOR": n}
+    assert m["forged_t_s"] is not None and m["forged_t_s"] < 20.0 - 6.5
+    assert m["starter_or_solenoid_periods"] <= 5 and m["max_speed_after_rpm"] < 100.0
+    assert m["cranks_after"] <= 1 and m["last_state"] == "STOPPED"
+    if m["cranks_after"]:
+        assert [x["state"] for x in m["transitions_after"]] == ["CRANKING", "STOPPED"]
+        assert m["crank_ended_after_ms"] <= 2 * 2.0
+    assert r.detected and r.safe_state

@@ -1,7 +1,7 @@
 """``ess faults``: run the attack and fault campaign of issue 15 and print the table (or JSON).
 
 Every case runs in process (a third sender on the in-process bus, :mod:`tools.faults.inprocess`);
-the forged-command and the crank-flood cases also run across processes (plant, supervisor and a forger on
+the forged-command, forged-operator and crank-flood cases also run across processes (plant, supervisor and a forger on
 ``udp_multicast`` in a private network namespace, :mod:`tools.faults.procs`) unless
 ``--in-process-only``.  Columns: the case, where it ran, whether it was detected (by which node,
 after how many attack frames and ms), whether the safe state was reached, and what the engine did.
@@ -21,7 +21,7 @@ from ess.errors import UserError
 from ess.jsonout import finite_json
 from tools.faults.inprocess import IN_PROCESS_CASES, CaseResult
 
-PROCESS_CASES = ("forged_cmd", "random_crank_flood")
+PROCESS_CASES = ("forged_cmd", "forged_operator_one", "forged_operator_stream", "random_crank_flood")
 
 
 def _detected(r: CaseResult) -> str:
@@ -59,7 +59,7 @@ def run(cases: list[str], *, processes: bool, workdir: str | None) -> list[CaseR
         raise UserError(f"unknown case(s) {', '.join(unknown)} (one of {', '.join(IN_PROCESS_CASES)})")
     results = [IN_PROCESS_CASES[c]() for c in cases]
     if processes:
-        from tools.faults.procs import run_conflict_case, run_flood_case
+        from tools.faults.procs import run_conflict_case, run_flood_case, run_operator_case
         from tools.process_pair import netns_unavailable_reason
 
         why = netns_unavailable_reason()
@@ -68,8 +68,13 @@ def run(cases: list[str], *, processes: bool, workdir: str | None) -> list[CaseR
                 results.append(CaseResult(IN_PROCESS_CASES[c].__doc__ or c, "processes", False, {}, False, "not run", "not run", note=f"no private network namespace: {why}"))
                 continue
             with tempfile.TemporaryDirectory(prefix="ess-faults-") as tmp:
-                runner = run_flood_case if c == "random_crank_flood" else run_conflict_case
-                results.append(runner(Path(workdir or tmp) / c))
+                wd = Path(workdir or tmp) / c
+                if c == "random_crank_flood":
+                    results.append(run_flood_case(wd))
+                elif c.startswith("forged_operator"):
+                    results.append(run_operator_case(wd, stream=c.endswith("stream")))
+                else:
+                    results.append(run_conflict_case(wd))
     return results
 
 
