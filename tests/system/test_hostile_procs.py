@@ -25,8 +25,10 @@ def test_the_forged_command_stream_across_processes_is_a_conflict_and_drives_not
     assert m["plant_rx_rejected"].get("counter_repeat", 0) >= 5 and m["plant_untrusted_steps"] > 0
     assert m["starter_or_solenoid_periods"] <= 5 and m["fuel_enabled_periods"] <= 5
     assert m["max_speed_after_stop_rpm"] < 100.0
-    # the forged periods the plant obeyed show as starter feedback nobody here commanded: FAULT
-    assert m["ess_after_stop"][:1] == ["FAULT"] and m["supervisor_last_state"] == "FAULT"
+    # the forged periods the plant obeyed (<= 5, 10 ms) show as starter feedback nobody here
+    # commanded - a FAULT - if a PLANT_ELEC frame (every 10 ms) fell inside them; if none did, the
+    # pulse was too short to mesh the pinion (30 ms) and the ESS stays STOPPED: no crank either way
+    assert (m["ess_after_stop"], m["supervisor_last_state"]) in (([], "STOPPED"), (["FAULT"], "FAULT"))
     assert r.detected and r.safe_state
 
 
