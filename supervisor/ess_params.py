@@ -96,6 +96,7 @@ class EngineParams:
     unexpected_start_speed_rpm: float = param(
         0.0, 2500.0, doc="an engine the ESS does not turn, once run down to the pinion engagement speed, turning faster than this has started unexpectedly"
     )
+    unexpected_start_confirm_s: float = param(0.0, 1.0, doc="the speed must stay beyond an unexpected-start limit this long (a reading spike is not a start)")
     at_rest_time_s: float = param(0.0, 60.0, doc="at or below engine_stopped_speed_max_rpm this long, the engine is at rest (its run-down rocking is over)")
     unexpected_start_at_rest_speed_rpm: float = param(
         0.0, 2500.0, doc="an engine the ESS does not turn, once at rest, turning faster than this has started unexpectedly"

@@ -41,8 +41,9 @@ must reach idle in time; and in every state where the ESS does not turn the engi
 the key on, STOPPING, STOPPED, START_FAILED, LOCKOUT), an engine that has run down to the pinion
 engagement speed and then turns faster than ``unexpected_start_speed_rpm`` - or, once it has been
 at rest (at most ``engine_stopped_speed_max_rpm`` for ``at_rest_time_s``: the run-down's rocking is
-over), faster than ``unexpected_start_at_rest_speed_rpm`` - has started unexpectedly (a forged
-command, a stuck starter): FAULT at that very step, no fuel, starter off, the reason in words.
+over), faster than ``unexpected_start_at_rest_speed_rpm`` - for ``unexpected_start_confirm_s`` on
+end (the tooth-pitch speed spikes for a few samples when the crank reverses) has started
+unexpectedly (a forged command, a stuck starter): FAULT, no fuel, starter off, the reason in words.
 
 The starter itself is watched in every state but FAULT (and KEY_OFF with the key off, whose
 request is already "off" and which key off would leave again at once): starter feedback
@@ -219,6 +220,7 @@ class EssController:
         self._run_down = False  # the engine came down to the engagement speed in this still state
         self._rest_since: float | None = None  # since when at or below the stopped speed (this still state)
         self._at_rest = False  # at rest for at_rest_time_s in this still state
+        self._over_since: float | None = None  # since when above the unexpected-start limit (confirmation)
         self._listen_t: float | None = None  # the first inputs this instance saw (its node's first safe command)
         self._conflict = False  # the identifier conflict of the last step (its words on each change)
 
@@ -230,7 +232,7 @@ class EssController:
             self.state = state
             self._t_state = t
             self._run_down = False
-            self._rest_since, self._at_rest = None, False
+            self._rest_since, self._at_rest, self._over_since = None, False, None
 
     def _valid_operator(self, op: OperatorControls) -> bool:
         """:func:`_operator_valid`, once per operator record (it changes once per frame, not per step)."""
@@ -677,6 +679,13 @@ class EssController:
         elif self._at_rest and speed > e.unexpected_start_at_rest_speed_rpm:
             limit, how = e.unexpected_start_at_rest_speed_rpm, f"after it had been at rest for {e.at_rest_time_s:.1f} s"
         else:
+            self._over_since = None
+            return
+        # confirmed over unexpected_start_confirm_s: the tooth-pitch speed reads a few samples of
+        # hundreds of rpm when the crank reverses after the run-down (config/ess.toml)
+        if self._over_since is None:
+            self._over_since = t
+        if t - self._over_since < e.unexpected_start_confirm_s - 1e-9:  # (sampled times: 10 periods of 2 ms are 20 ms)
             return
         was = self.state.name
         self._fault_request = "off"
@@ -684,7 +693,8 @@ class EssController:
             EssState.FAULT,
             t,
             events,
-            f"unexpected start: engine turning at {speed:.0f} rpm > {limit:.0f} rpm in {was} {how}, with no start commanded; "
+            f"unexpected start: engine turning at {speed:.0f} rpm > {limit:.0f} rpm for {(t - self._over_since) * 1e3:.0f} ms in {was} {how}, "
+            f"with no start commanded; "
             f"fuel off, starter off, key off to reset",
         )
 
@@ -766,7 +776,7 @@ class EssController:
         if not invalid and self.state is not EssState.FAULT:
             if self.state is EssState.KEY_OFF and inp.operator.key == KeySwitch.OFF:
                 # the driver's own run-down; the request is "off" already, and key off ends every fault
-                self._run_down, self._rest_since, self._at_rest = False, None, False
+                self._run_down, self._rest_since, self._at_rest, self._over_since = False, None, False, None
             else:
                 self._watch_starter(inp, events)
                 if self.state in _ENGINE_STILL_STATES:

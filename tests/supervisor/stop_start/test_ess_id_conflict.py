@@ -173,7 +173,8 @@ def test_a_crank_handover_loses_the_starter_keeps_the_start_fuel_and_may_still_b
 
 def test_key_off_and_the_unexpected_start_watch_still_act_during_a_conflict() -> None:
     c, t = stopped()
-    out, t = _step(c, t, engine_speed_rpm=P.engine.unexpected_start_speed_rpm + 100.0, start_phase=StartPhase.IDLE, id_conflict=True)
+    for _ in range(2):  # (DT = 100 ms: the second sample confirms it, unexpected_start_confirm_s)
+        out, t = _step(c, t, engine_speed_rpm=P.engine.unexpected_start_speed_rpm + 100.0, start_phase=StartPhase.IDLE, id_conflict=True)
     assert out.state is EssState.FAULT and out.engine_request == "off"
     out, t = _step(c, t, key=KeySwitch.OFF, engine_speed_rpm=0.0, start_phase=StartPhase.IDLE, id_conflict=True)
     assert out.state is EssState.KEY_OFF

@@ -22,6 +22,7 @@ REST_T = P.engine.at_rest_time_s
 REST_V = P.engine.unexpected_start_at_rest_speed_rpm
 STOPPED_V = P.engine.engine_stopped_speed_max_rpm
 STEP = 0.002
+CONFIRM = P.engine.unexpected_start_confirm_s
 EXACT = 2.0**-4  # a release time, and times below, that binary floats hold exactly
 FB = "starter engaged with no start commanded: PLANT_ELEC feedback"
 
@@ -167,7 +168,7 @@ def test_cranking_with_the_nodes_own_command_is_no_fault_without_it_it_is() -> N
 
 def test_a_fault_already_latched_says_nothing_new() -> None:
     c, t = stopped()
-    out = c.update(inputs(t_s=t + STEP, engine_speed_rpm=P.engine.unexpected_start_speed_rpm + 50.0, start_phase=StartPhase.IDLE))
+    out = c.update(inputs(t_s=t + STEP, engine_speed_rpm=0.0, start_phase=StartPhase.IDLE, starter_feedback=True))
     assert out.state is EssState.FAULT
     out = c.update(inputs(t_s=t + 2 * STEP, engine_speed_rpm=0.0, start_phase=StartPhase.IDLE, starter_feedback=True))
     assert out.state is EssState.FAULT and not out.events
@@ -219,15 +220,16 @@ def _at_rest() -> tuple[EssController, float]:
 
 def test_at_rest_a_starter_without_feedback_is_caught_above_the_at_rest_speed() -> None:
     c, t = _at_rest()
-    speeds = [0.0, 12.0, 31.0, REST_V, REST_V + 0.5]  # a starter turning the engine, no feedback at all
-    for v in speeds[:-1]:
+    speeds = [0.0, 12.0, 31.0, REST_V] + [REST_V + 0.5] * int(round(CONFIRM / STEP))  # a starter turning it, no feedback
+    for v in speeds:
         t = round(t + STEP, 10)
         assert c.update(inputs(t_s=t, engine_speed_rpm=v, start_phase=StartPhase.IDLE)).state is EssState.STOPPED, v
     t = round(t + STEP, 10)
-    out = c.update(inputs(t_s=t, engine_speed_rpm=speeds[-1], start_phase=StartPhase.IDLE))
+    out = c.update(inputs(t_s=t, engine_speed_rpm=REST_V + 0.5, start_phase=StartPhase.IDLE))
     assert out.state is EssState.FAULT and out.engine_request == "off" and not out.starter_permitted
     words = [e for e in out.events if "unexpected start" in e]
-    assert len(words) == 1 and f"{REST_V + 0.5:.0f} rpm > {REST_V:.0f} rpm in STOPPED after it had been at rest for {REST_T:.1f} s" in words[0]
+    assert len(words) == 1
+    assert f"{REST_V + 0.5:.0f} rpm > {REST_V:.0f} rpm for {CONFIRM * 1e3:.0f} ms in STOPPED after it had been at rest for {REST_T:.1f} s" in words[0]
 
 
 def test_the_rocking_after_a_stop_is_no_fault_and_restarts_the_rest_time() -> None:
@@ -246,15 +248,18 @@ def test_the_rocking_after_a_stop_is_no_fault_and_restarts_the_rest_time() -> No
     while t < t1 + REST_T - 2 * STEP:
         t = round(t + STEP, 10)
         assert c.update(inputs(t_s=t, engine_speed_rpm=0.0, start_phase=StartPhase.IDLE)).state is EssState.STOPPED
-    t = round(t + STEP, 10)
-    out = c.update(inputs(t_s=t, engine_speed_rpm=REST_V + 10.0, start_phase=StartPhase.IDLE))
-    assert out.state is EssState.STOPPED  # not yet at rest long enough: only the 200 rpm rule applies
+    for _ in range(int(round(CONFIRM / STEP)) + 2):
+        t = round(t + STEP, 10)
+        out = c.update(inputs(t_s=t, engine_speed_rpm=REST_V + 10.0, start_phase=StartPhase.IDLE))
+        assert out.state is EssState.STOPPED  # not yet at rest long enough: only the 200 rpm rule applies
     # at rest again for the full time: now the same speed is the fault
     t2 = t
     while t < t2 + REST_T + STEP:
         t = round(t + STEP, 10)
         c.update(inputs(t_s=t, engine_speed_rpm=0.0, start_phase=StartPhase.IDLE))
-    out = c.update(inputs(t_s=t + STEP, engine_speed_rpm=REST_V + 10.0, start_phase=StartPhase.IDLE))
+    for _ in range(int(round(CONFIRM / STEP)) + 1):
+        t = round(t + STEP, 10)
+        out = c.update(inputs(t_s=t, engine_speed_rpm=REST_V + 10.0, start_phase=StartPhase.IDLE))
     assert out.state is EssState.FAULT
 
 

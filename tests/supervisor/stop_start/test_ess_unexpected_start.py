@@ -1,8 +1,10 @@
 """Engine speed is watched in every ESS state (issue 15): an engine the ESS does not turn that,
 once run down to the pinion engagement speed, turns faster than
-``engine.unexpected_start_speed_rpm`` has started unexpectedly - a FAULT at that very step (well
-inside 100 ms), no fuel requested, starter and pinion off, the reason in words; the run-down's
-own last compression strokes (measured up to ~100 rpm) are not one."""
+``engine.unexpected_start_speed_rpm`` for ``engine.unexpected_start_confirm_s`` (20 ms) has started
+unexpectedly - a FAULT at the step that confirms it (well inside 100 ms), no fuel requested,
+starter and pinion off, the reason in words; the run-down's own last compression strokes
+(measured up to ~130 rpm), and the tooth-pitch speed's spike when the crank reverses (510 rpm for
+6 ms in dig-and-dump), are not one."""
 
 from __future__ import annotations
 
@@ -15,6 +17,17 @@ P = params()
 LIMIT = P.engine.unexpected_start_speed_rpm
 ENGAGE = P.starter.pinion_engage_speed_max_rpm
 STEP = 0.002  # the supervisor's control period in the closed loop
+CONFIRM = P.engine.unexpected_start_confirm_s
+
+
+def _hold(c, t: float, v: float, secs: float, **kw):
+    """Feed ``v`` rpm every STEP for ``secs`` (the last output, the time)."""
+    t_end = t + secs
+    out = None
+    while t < t_end - 1e-9:
+        t = round(t + STEP, 10)
+        out = c.update(inputs(t_s=t, engine_speed_rpm=v, **kw))
+    return out, t
 
 
 def _assert_unexpected_start_fault(out, state_before: str, speed: float) -> None:
@@ -23,7 +36,7 @@ def _assert_unexpected_start_fault(out, state_before: str, speed: float) -> None
     assert InhibitReason.FAULT in out.inhibit
     words = [e for e in out.events if "unexpected start" in e]
     assert len(words) == 1, out.events
-    assert f"{state_before} -> FAULT" in words[0] and f"{speed:.0f} rpm > {LIMIT:.0f} rpm in {state_before}" in words[0]
+    assert f"{state_before} -> FAULT" in words[0] and f"{speed:.0f} rpm > {LIMIT:.0f} rpm for {CONFIRM * 1e3:.0f} ms in {state_before}" in words[0]
     assert "fuel off, starter off" in words[0]
 
 
@@ -35,10 +48,10 @@ def test_the_limit_is_configured_between_the_engagement_speed_and_idle() -> None
         params(**{"engine.unexpected_start_speed_rpm": P.engine.idle_speed_min_rpm})
 
 
-def test_stopped_with_the_engine_turning_beyond_the_limit_is_a_fault_at_that_step() -> None:
+def test_stopped_with_the_engine_turning_beyond_the_limit_is_a_fault_once_confirmed() -> None:
     c, t = stopped()
     # a forged crank: the engine accelerates from rest, one control period per step
-    speeds = [0.0, 20.0, 60.0, 110.0, 160.0, LIMIT, LIMIT + 0.5, 400.0]
+    speeds = [0.0, 20.0, 60.0, 110.0, 160.0, LIMIT, LIMIT + 0.5] + [400.0] * int(round(CONFIRM / STEP))
     crossed = fault = None
     for v in speeds:
         t = round(t + STEP, 10)
@@ -50,7 +63,8 @@ def test_stopped_with_the_engine_turning_beyond_the_limit_is_a_fault_at_that_ste
             _assert_unexpected_start_fault(out, "STOPPED", v)
         if fault is None:
             assert out.state is EssState.STOPPED and out.engine_request == "stop", (v, out)
-    assert crossed is not None and fault == crossed  # the same step: 0 ms after the speed passed the limit
+    assert crossed is not None and fault is not None
+    assert CONFIRM - 1e-9 <= fault - crossed < CONFIRM + STEP  # confirmed 20 ms after the speed passed the limit
     # latched: the engine slowing down again does not clear it, only key off does
     out = c.update(inputs(t_s=t + STEP, engine_speed_rpm=0.0, start_phase=StartPhase.IDLE))
     assert out.state is EssState.FAULT and out.engine_request == "off"
@@ -60,10 +74,23 @@ def test_stopped_with_the_engine_turning_beyond_the_limit_is_a_fault_at_that_ste
 
 def test_exactly_at_the_limit_is_not_yet_a_fault() -> None:
     c, t = stopped()
-    out = c.update(inputs(t_s=t + STEP, engine_speed_rpm=LIMIT, start_phase=StartPhase.IDLE))
+    out, t = _hold(c, t, LIMIT, 2 * CONFIRM, start_phase=StartPhase.IDLE)
     assert out.state is EssState.STOPPED
-    out = c.update(inputs(t_s=t + 2 * STEP, engine_speed_rpm=LIMIT + 1e-6, start_phase=StartPhase.IDLE))
+    out, t = _hold(c, t, LIMIT + 1e-6, CONFIRM - STEP / 2, start_phase=StartPhase.IDLE)
+    assert out.state is EssState.STOPPED  # not yet confirmed
+    out, t = _hold(c, t, LIMIT + 1e-6, STEP, start_phase=StartPhase.IDLE)
     assert out.state is EssState.FAULT
+
+
+def test_the_speed_spike_of_a_crank_reversal_after_the_run_down_is_no_fault() -> None:
+    """ess run dig-and-dump, the stop at 1588.26 s: the run-down reaches 34 rpm, the crank
+    reverses, and the tooth-pitch speed reads 510, 464, 241 rpm for 3 samples (the true speed -2 to
+    -9 rpm) before it falls back (measured; this was an unexpected-start FAULT at 1590.17 s)."""
+    c, t = _stopping()
+    for v in (600.0, 200.0, 57.6, 38.3, 34.3, 510.0, 463.7, 241.2, 163.0, 124.5, 100.6, 85.7, 69.0, 60.0, 51.7, 39.1):
+        t = round(t + STEP, 10)
+        out = c.update(inputs(t_s=t, engine_speed_rpm=v))
+        assert out.state is EssState.STOPPING, (v, out.events)
 
 
 def test_the_last_compression_strokes_after_a_stop_are_no_fault() -> None:
@@ -101,8 +128,7 @@ def test_stopping_after_the_run_down_turning_again_is_a_fault_with_no_fuel() -> 
     for v in (600.0, 200.0, ENGAGE):  # run down to the engagement speed (not yet stopped)
         t = round(t + STEP, 10)
         assert c.update(inputs(t_s=t, engine_speed_rpm=v)).state is EssState.STOPPING
-    t = round(t + STEP, 10)
-    out = c.update(inputs(t_s=t, engine_speed_rpm=LIMIT + 50.0))
+    out, t = _hold(c, t, LIMIT + 50.0, CONFIRM + STEP / 2)
     _assert_unexpected_start_fault(out, "STOPPING", LIMIT + 50.0)
 
 
@@ -116,8 +142,7 @@ def test_key_off_with_the_key_on_after_the_engine_stood_still() -> None:
     for v in (120.0, LIMIT):
         t = round(t + STEP, 10)
         assert c.update(inputs(t_s=t, engine_speed_rpm=v, start_phase=StartPhase.IDLE)).state is EssState.KEY_OFF
-    t = round(t + STEP, 10)
-    out = c.update(inputs(t_s=t, engine_speed_rpm=LIMIT + 100.0, start_phase=StartPhase.IDLE))
+    out, t = _hold(c, t, LIMIT + 100.0, CONFIRM + STEP / 2, start_phase=StartPhase.IDLE)
     _assert_unexpected_start_fault(out, "KEY_OFF", LIMIT + 100.0)
 
 
@@ -166,8 +191,7 @@ def test_start_failed_the_cut_crank_coasting_down_is_no_fault_turning_again_is()
     for v in (280.0, 150.0, 20.0):  # the cut crank runs down (from above the limit: no fault)
         t = round(t + STEP, 10)
         assert c.update(inputs(t_s=t, engine_speed_rpm=v, lock_lever_engaged=False, start_phase=StartPhase.IDLE)).state is EssState.START_FAILED
-    t = round(t + STEP, 10)
-    out = c.update(inputs(t_s=t, engine_speed_rpm=LIMIT + 1.0, lock_lever_engaged=False, start_phase=StartPhase.IDLE))
+    out, t = _hold(c, t, LIMIT + 1.0, CONFIRM + STEP / 2, lock_lever_engaged=False, start_phase=StartPhase.IDLE)
     _assert_unexpected_start_fault(out, "START_FAILED", LIMIT + 1.0)
     assert out.failed_starts == 1
 
@@ -185,8 +209,7 @@ def test_lockout_turning_after_standstill_becomes_the_unexpected_start_fault() -
     assert c.update(inputs(t_s=t, engine_speed_rpm=100.0, start_phase=StartPhase.FAILED)).state is EssState.LOCKOUT
     t = round(t + DT, 10)
     assert c.update(inputs(t_s=t, engine_speed_rpm=0.0, start_phase=StartPhase.IDLE)).state is EssState.LOCKOUT
-    t = round(t + DT, 10)
-    out = c.update(inputs(t_s=t, engine_speed_rpm=LIMIT + 5.0, start_phase=StartPhase.IDLE))
+    out, t = _hold(c, t, LIMIT + 5.0, CONFIRM + STEP / 2, start_phase=StartPhase.IDLE)
     _assert_unexpected_start_fault(out, "LOCKOUT", LIMIT + 5.0)
 
 
