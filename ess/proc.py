@@ -205,3 +205,86 @@ class StopFlag:
 
         signal.signal(signal.SIGINT, handler)
         signal.signal(signal.SIGTERM, handler)
+
+
+class J1939Port:
+    """A bus process's J1939 citizenship on an open bus: the thin I/O loop around
+    :class:`ess.j1939.netlayer.NetworkLayer` (which is clock-free; this passes ``clock()``, the
+    process's monotonic clock, in).
+
+    :meth:`recv` hands the application only its frames (mapped to the DBC's nominal
+    identifiers); the J1939 ones are answered here, and the layer's timers (claim, DM1 once a
+    second, BAM packet spacing) are serviced at least every ``max_wait_s`` while it waits.
+    :meth:`send` sends an application frame from the claimed address, or withholds it while the
+    node holds no address.  ``link`` is the loop's :class:`ess.bus.LinkHealth` (receives and
+    sends are counted there as the loop's own)."""
+
+    def __init__(self, layer: Any, bus: can.BusABC, link: Any, *, clock: Any = None, logger: logging.Logger | None = None, max_wait_s: float = 0.02) -> None:
+        import time
+
+        self.layer = layer
+        self.bus = bus
+        self.link = link
+        self.clock = clock or time.monotonic
+        self.log = logger or log
+        self.max_wait_s = max_wait_s
+        self.send_errors = 0
+
+    def start(self, address: int | None = None, *, immediate: bool = False) -> None:
+        self._send_j1939(self.layer.start(self.clock(), address, immediate=immediate))
+
+    def service(self) -> None:
+        self._send_j1939(self.layer.poll(self.clock()))
+
+    def send(self, msg: can.Message) -> bool:
+        """An application frame: sent from the claimed address (True) or withheld (False)."""
+        cid = self.layer.tx_id(msg.arbitration_id) if msg.is_extended_id else msg.arbitration_id
+        if cid is None:
+            return False
+        if cid != msg.arbitration_id:
+            msg = can.Message(arbitration_id=cid, data=msg.data, is_extended_id=True, dlc=msg.dlc)
+        self.bus.send(msg)
+        return True
+
+    def recv(self, timeout: float) -> can.Message | None:
+        clock, layer = self.clock, self.layer
+        deadline = clock() + timeout
+        while True:
+            self.service()
+            rem = deadline - clock()
+            msg = self.link.recv(self.bus, max(0.0, min(rem, self.max_wait_s)))
+            if msg is None:
+                if clock() >= deadline:
+                    return None
+                continue
+            if msg.is_error_frame or msg.is_remote_frame:
+                return msg
+            mapped, out = layer.on_frame(msg.arbitration_id, msg.data, clock(), extended=msg.is_extended_id)
+            if out:
+                self._send_j1939(out)
+            elif layer.log:
+                self._log()
+            if mapped is None:
+                if rem <= 0.0:
+                    # a zero timeout reads what is queued: go on while frames come
+                    deadline = clock()
+                continue
+            if mapped != msg.arbitration_id:
+                msg.arbitration_id = mapped
+            return msg
+
+    def _send_j1939(self, frames: list[Any]) -> None:
+        for f in frames:
+            try:
+                self.bus.send(can.Message(arbitration_id=f.can_id, data=f.data, is_extended_id=True))
+            except (can.CanError, OSError) as exc:
+                self.send_errors += 1
+                self.link.failed("send", exc)
+        if self.layer.log:
+            self._log()
+
+    def _log(self) -> None:
+        for e in self.layer.log:
+            level = logging.WARNING if e.what in ("lost", "cannot_claim", "moved", "tp_drop", "peer_lost") else logging.INFO
+            self.log.log(level, "j1939 t=%.3f %s: %s", e.t, e.what, e.detail)
+        self.layer.log.clear()

@@ -48,7 +48,8 @@ from ess.config import load, param
 from ess.errors import UserError
 from ess.messages import load_codec
 from ess.receive import Decoded, load_bus_config
-from ess.proc import StopFlag, freeze_heap, percentiles_us, raise_receive_buffer, rss_kB, set_realtime_priority, write_json
+from ess.proc import J1939Port, StopFlag, freeze_heap, percentiles_us, raise_receive_buffer, rss_kB, set_realtime_priority, write_json
+from plant_sim.diagnostics import plant_faults
 from plant_sim.node import PlantNode
 from plant_sim.params import load_plant_params
 from plant_sim.plant import ActuatorCommand, InitialConditions, Plant, PlantInputs
@@ -209,6 +210,7 @@ class PlantLoop:
         seed: int = 0,
         stop: StopFlag | None = None,
         rss_every_s: float = 0.0,
+        j1939: Any = None,
     ) -> None:
         if node.lockstep != (params.mode == "lockstep"):
             raise ValueError("PlantNode.lockstep must match the loop mode")
@@ -241,12 +243,26 @@ class PlantLoop:
         self._prev: dict[str, Any] = {}
         self.wall_s = 0.0
         self.link = LinkHealth("plant", logger=log)
+        self.j1939 = j1939  # ess.j1939.netlayer.NetworkLayer, or None (no J1939 citizenship)
+        self.port = J1939Port(j1939, bus, self.link, logger=log) if j1939 is not None else None
+        self._faults: frozenset[str] = frozenset()
 
     # ------------------------------------------------------------------ I/O
     def _send(self, frames: list[can.Message]) -> None:
+        port = self.port
+        if port is not None:
+            faults = plant_faults(self.node.last_readings)
+            if faults != self._faults:
+                log.info("t=%.3f s DTCs: %s", self.node.t_s, " ".join(sorted(faults)) or "none")
+                self._faults = faults
+            port.layer.set_faults(faults, port.clock())
         for f in frames:
             try:
-                self.bus.send(f)
+                if port is not None:
+                    if not port.send(f):
+                        continue  # withheld: no address claimed
+                else:
+                    self.bus.send(f)
                 self.frames_sent += 1
             except (can.CanError, OSError) as exc:
                 self.send_errors += 1
@@ -257,6 +273,8 @@ class PlantLoop:
         self._t_crank_sent = time.perf_counter()
 
     def _recv(self, timeout: float) -> can.Message | None:
+        if self.port is not None:
+            return self.port.recv(timeout)
         return self.link.recv(self.bus, timeout)
 
     def _handle(self, msg: can.Message) -> None:
@@ -300,12 +318,17 @@ class PlantLoop:
         """Block until a ``SUP_ENGINE_CMD`` is seen (the supervisor's safe hello); discard it."""
         deadline = time.perf_counter() + self.p.supervisor_wait_s
         log.info("waiting up to %.0f s for the supervisor", self.p.supervisor_wait_s)
+        heard = False
         while not self.stop.set:
             rem = deadline - time.perf_counter()
             if rem <= 0:
                 raise PeerTimeoutError(f"no supervisor frame on the bus within {self.p.supervisor_wait_s:g} s")
             msg = self._recv(min(rem, 0.5))
             if msg is not None and msg.arbitration_id == self._cmd_id:
+                heard = True
+            # J1939: the plant's own claim must stand too (or have failed for good), else its first
+            # frames would be withheld and a lockstep supervisor would wait for them
+            if heard and (self.port is None or self.port.layer.state in ("claimed", "cannot_claim")):
                 break
         # the hellos carry StepEcho 0 and are not part of the run: let the node never see them
         while self._recv(0.0) is not None:
@@ -441,6 +464,7 @@ class PlantLoop:
             "control_period_s": node.dt,
             "watchdog_periods": node.plant.params.actuators.watchdog_periods,
             "watchdog_tripped_at_end": bool(node.last_readings.watchdog_tripped) if node.last_readings else None,
+            "j1939": self.j1939.summary() if self.j1939 is not None else None,
             "events": self.events,
             "rss_kB": self.rss,
             "record_every": self.record_every,
@@ -467,6 +491,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rx-drop-frac", type=float, default=0.0, help="drop this fraction of received frames (test frame loss)")
     parser.add_argument("--drop-seed", type=int, default=1, help="seed of the injected frame loss")
     parser.add_argument("--out", metavar="FILE", help="write the run summary and series as JSON")
+    parser.add_argument("--j1939-config", action="append", default=[], metavar="FILE", help="J1939 settings merged over config/j1939.toml (NAME, addresses, DTC table)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -488,6 +513,10 @@ def main(args: argparse.Namespace) -> int:
         process_config=files,
         resolution=args.resolution,
     )
+    from ess.j1939.netlayer import build_layer
+    from ess.j1939.params import load_j1939
+
+    j1939 = build_layer("PLANT", ((md.frame_id, md.sender) for md in node.codec.by_name.values()), load_j1939(paths.config_file("j1939"), *args.j1939_config))
     stop = StopFlag()
     stop.install()
     settings = settings_from_args(args)
@@ -504,10 +533,12 @@ def main(args: argparse.Namespace) -> int:
             seed=args.drop_seed,
             stop=stop,
             rss_every_s=args.rss_every_s,
+            j1939=j1939,
         )
         log.info("plant: %s, operator %s, %.1f s, %s", params.mode, args.operator, args.duration_s, settings.describe())
         log.info("plant warm-up (compiled paths loaded) %.0f ms", 1e3 * warm_up_plant(node))
         freeze_heap()  # no full-heap collector walks inside the loop
+        loop.port.start()  # Request for Address Claimed, then the engine's Address Claimed
         summary = loop.run(args.duration_s)
     finally:
         bus.shutdown()

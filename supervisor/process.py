@@ -56,13 +56,14 @@ from typing import Any
 import can
 
 from ess import paths
-from ess.proc import StopFlag, freeze_heap, percentiles_us, raise_receive_buffer, set_realtime_priority, write_json
+from ess.proc import J1939Port, StopFlag, freeze_heap, percentiles_us, raise_receive_buffer, set_realtime_priority, write_json
 from ess.bus import LinkHealth, add_bus_arguments, open_bus, settings_from_args
 from ess.config import ConfigError, load, param
 from ess.errors import UserError
 from ess.receive import Decoded
 from supervisor.codes import EssState
 from supervisor.node import STARTER_INPUTS, SupervisorNode
+from supervisor.diagnostics import supervisor_faults, view_of
 from supervisor.persist import Loaded, StateStore, Stamp, identity
 
 log = logging.getLogger(__name__)
@@ -167,8 +168,17 @@ class SupervisorLoop:
         keep_latency: int = 100_000,
         store: StateStore | None = None,
         notifier: SystemdNotifier | None = None,
+        j1939: Any = None,
+        j1939_restart_address: int | None = None,
+        diag_grace_s: float = 4.0,
     ) -> None:
         self.node = node
+        self.j1939 = j1939  # ess.j1939.netlayer.NetworkLayer, or None: no J1939 citizenship (in-process tests of the loop alone)
+        self._restart_address = j1939_restart_address
+        self._diag_grace_s = diag_grace_s
+        # the DTCs restored from the state file are the previous tick's faults (latched ones go on)
+        self._faults: frozenset[str] = frozenset(j1939.stack.store.active) if j1939 is not None else frozenset()
+        self._adopted_at: float | None = None
         self.store = store
         self.notifier = notifier or SystemdNotifier({})
         self.link = LinkHealth("supervisor", logger=log)
@@ -212,6 +222,7 @@ class SupervisorLoop:
         self._t_crank_wall = time.perf_counter()
         self._t_crank_node = 0.0
         self._heard_plant = False
+        self.port = J1939Port(j1939, bus, self.link, logger=log) if j1939 is not None else None
 
     # ------------------------------------------------------------------ I/O
     def _send(self, frames: list[can.Message]) -> None:
@@ -222,7 +233,11 @@ class SupervisorLoop:
             if f.arbitration_id == self._status_id and rec is not None and rec.stale:
                 self.status_sent_stale += 1  # this SUP_ESS_STATUS carries InputsStale = 1
             try:
-                self.bus.send(f)
+                if self.port is not None:
+                    if not self.port.send(f):
+                        continue  # withheld: no address claimed (yet, or any more)
+                else:
+                    self.bus.send(f)
                 self.frames_sent += 1
             except (can.CanError, OSError) as exc:
                 self.send_errors += 1
@@ -231,15 +246,37 @@ class SupervisorLoop:
                 if self.link.down:
                     self.link.ok()
 
+    def _diagnose(self) -> None:
+        """The node's faults of this tick to the J1939 layer (DTCs, DM1 on change)."""
+        if self.j1939 is None:
+            return
+        node = self.node
+        if node.last is None:
+            return
+        if self._adopted_at is None:
+            self._adopted_at = node.last.t_s
+        view = view_of(node, self._diag_grace_s, self._adopted_at)
+        if view is None:
+            return
+        faults = supervisor_faults(view, self._faults)
+        if faults != self._faults:
+            new, gone = faults - self._faults, self._faults - faults
+            log.info("t=%.3f s DTCs: %s%s", view.t_s, " ".join(f"+{f}" for f in sorted(new)), "".join(f" -{f}" for f in sorted(gone)))
+            self._faults = faults
+        self.j1939.set_faults(faults, self.port.clock())
+
     def _persist(self) -> None:
         """Write the protection state when it changed (before this tick's frames go out)."""
         node = self.node
         if self.store is None or not node.adopted:
             return
-        key = node.protection_key()
+        key = node.protection_key() if self.j1939 is None else (node.protection_key(), self.j1939.snapshot_key())
         if key != self._saved_key:
             self._saved_key = key
-            if self.store.save(node.protection_state()):
+            state = node.protection_state()
+            if self.j1939 is not None:
+                state = {**state, "j1939": self.j1939.snapshot()}
+            if self.store.save(state):
                 self.state_writes += 1
 
     def _after_tick(self, silent: bool) -> None:
@@ -296,6 +333,7 @@ class SupervisorLoop:
                     log.info("plant heard again after %.3f s of silence (lockstep: time waited, not simulated)", t_in - self._silent_since)
                     self._silent_since = None
                 frames = node.tick()
+                self._diagnose()
                 self._persist()
                 self._send(frames)
                 if self.t_first_command is None and node.adopted:
@@ -312,6 +350,7 @@ class SupervisorLoop:
         """Real time only: a tick on the wall clock, so silent inputs go stale."""
         node = self.node
         frames = node.tick(now_s=max(node.now_s, time.time()))
+        self._diagnose()
         self._persist()
         self._send(frames)
         self.silent_ticks += 1
@@ -336,6 +375,11 @@ class SupervisorLoop:
         t_end = None if max_wall_s is None else time.perf_counter() + max_wall_s
         notifier = self.notifier
         notifier.notify("READY=1")  # the bus is open and the loop listens
+        if self.port is not None:
+            a = self._restart_address
+            # a restart re-claims the address it held; J1939-81 lets an address of 0..127/248..253
+            # be used at once after its Address Claimed (a first start waits the 250 ms)
+            self.port.start(a, immediate=a is not None)
         next_hello = time.perf_counter()
         while not self.stop.set and not self._heard_plant:
             now = time.perf_counter()
@@ -369,6 +413,8 @@ class SupervisorLoop:
                     self._silent_tick()
 
     def _recv(self, timeout: float) -> can.Message | None:
+        if self.port is not None:
+            return self.port.recv(timeout)
         return self.link.recv(self.bus, timeout)
 
     def shutdown_safe(self) -> None:
@@ -418,6 +464,7 @@ class SupervisorLoop:
             "state_writes": self.state_writes,
             "state_write_errors": self.store.write_errors if self.store is not None else 0,
             "sd_notify_sent": self.notifier.sent,
+            "j1939": self.j1939.summary() if self.j1939 is not None else None,
         }
 
 
@@ -432,6 +479,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controllers", action="append", default=[], metavar="FILE", help="controller parameters (default config/controllers.toml)")
     parser.add_argument("--ess-config", action="append", default=[], metavar="FILE", help="ESS parameters (default config/ess.toml)")
     parser.add_argument("--node-config", action="append", default=[], metavar="FILE", help="node parameters (default config/node.toml)")
+    parser.add_argument("--j1939-config", action="append", default=[], metavar="FILE", help="J1939 settings merged over config/j1939.toml (NAME, addresses, DTC table)")
     parser.add_argument("--max-wall-s", type=float, help="exit after this much wall time (default: run until SIGINT/SIGTERM)")
     parser.add_argument("--rx-drop-frac", type=float, default=0.0, help="drop this fraction of received frames (test frame loss)")
     parser.add_argument("--drop-seed", type=int, default=2, help="seed of the injected frame loss")
@@ -555,12 +603,15 @@ def _serve(args: argparse.Namespace, started_s: Any, *, generation: int = 0) -> 
         )
     except OSError as exc:  # a file the configuration names (the DBC) cannot be read
         raise ConfigError(f"{exc.filename or ''}: {exc.strerror or exc}") from None
-    store = _open_state(node, args.state_dir)
+    j1939 = _j1939_layer(node, args.j1939_config)
+    store, restart_address = _open_state(node, args.state_dir, j1939)
     stop = StopFlag()
     stop.install()
     settings = settings_from_args(args)
     bus = open_bus(settings)
-    loop = SupervisorLoop(node, bus, params, rx_drop_frac=args.rx_drop_frac, seed=args.drop_seed, stop=stop, store=store, notifier=SystemdNotifier())
+    loop = SupervisorLoop(node, bus, params, rx_drop_frac=args.rx_drop_frac, seed=args.drop_seed, stop=stop, store=store, notifier=SystemdNotifier(),
+        j1939=j1939, j1939_restart_address=restart_address, diag_grace_s=j1939.params.diagnostics.never_received_grace_s,
+    )
     loop.started_s = started_s
     try:
         raise_receive_buffer(bus, params.receive_buffer_bytes)
@@ -592,12 +643,24 @@ def _serve(args: argparse.Namespace, started_s: Any, *, generation: int = 0) -> 
     return 0
 
 
-def _open_state(node: SupervisorNode, state_dir: str | None) -> StateStore | None:
-    """Read the state file of ``state_dir`` into the node (restored at its first tick); one
-    logged line says what was found.  A refused file is set aside and the start is conservative."""
+def _j1939_layer(node: SupervisorNode, files: list[str]) -> Any:
+    """The supervisor's J1939 layer (config/j1939.toml merged with ``files``)."""
+    from ess.j1939.netlayer import build_layer
+    from ess.j1939.params import load_j1939
+
+    params = load_j1939(paths.config_file("j1939"), *files)
+    layer = build_layer("SUPERVISOR", ((md.frame_id, md.sender) for md in node.codec.by_name.values()), params)
+    layer.params = params
+    return layer
+
+
+def _open_state(node: SupervisorNode, state_dir: str | None, j1939: Any = None) -> tuple[StateStore | None, int | None]:
+    """Read the state file of ``state_dir`` into the node (restored at its first tick) and the
+    J1939 layer (DTCs; the address held before, returned); one logged line says what was found.
+    A refused file is set aside and the start is conservative."""
     if not state_dir:
         log.info("no --state-dir: the protection state is not kept across restarts")
-        return None
+        return None, None
     d = Path(state_dir)
     try:
         d.mkdir(parents=True, exist_ok=True)
@@ -613,6 +676,16 @@ def _open_state(node: SupervisorNode, state_dir: str | None) -> StateStore | Non
         ess = found.state.get("ess", {})
         log.info("state restored from %s: %s, %.1f s ago", store.path, ess.get("state"), found.elapsed_s)
         node.set_restore(found.state, found.elapsed_s)
+        part = found.state.get("j1939")
+        if j1939 is not None and part is not None:
+            try:
+                address = j1939.restore(part)
+            except ValueError as exc:
+                log.error("state file: its J1939 part is refused (%s); DTCs start empty, the preferred address is claimed", exc)
+                j1939.stack.store.restore({"active": {}, "previous": {}})
+            else:
+                log.info("J1939 restored: address %s, DTCs active %s, previously active %s", address, sorted(j1939.stack.store.active), sorted(j1939.stack.store.previous))
+                return store, address
     else:
         aside = store.set_aside()
         log.error(
@@ -621,7 +694,7 @@ def _open_state(node: SupervisorNode, state_dir: str | None) -> StateStore | Non
             f"; kept as {aside}" if aside else "",
         )
         node.set_restore(None, conservative=True)
-    return store
+    return store, None
 
 
 def cli(argv: list[str] | None = None) -> int:

@@ -101,10 +101,22 @@ class AddressClaimer:
 
     # ------------------------------------------------------------------ time and frames in
 
-    def start(self, now: float) -> list[Frame]:
-        """Claim the preferred address."""
+    def start(self, now: float, address: int | None = None, *, immediate: bool = False) -> list[Frame]:
+        """Claim the preferred address (or ``address``, e.g. the one held before a restart).
+
+        ``immediate``: the address may be used at once, without the 250 ms wait - J1939-81 lets a
+        CA whose address is in 0..127 or 248..253 begin network traffic right after its Address
+        Claimed; 128..247 (self-configured addresses) always wait.  A contest afterwards is
+        handled as usual (defend or move)."""
         self._tried = set()
-        return self._claim(self.preferred, now, "claimed")
+        a = self.preferred if address is None else address
+        if not 0 <= a <= 253:
+            raise ValueError(f"address {a} outside 0..253")
+        out = self._claim(a, now, "claimed")
+        if immediate and (a <= 127 or a >= 248):
+            self.state = "claimed"
+            self.events.append(ClaimEvent("claimed", a, f"address {a} (0..127/248..253) used at once after its Address Claimed (J1939-81)", now))
+        return out
 
     def poll(self, now: float) -> list[Frame]:
         """The claim stands after ``wait_s``; a delayed Cannot Claim goes out when due."""

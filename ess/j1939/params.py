@@ -19,7 +19,7 @@ from ess.j1939.dtc import LAMPS, DtcDef
 from ess.j1939.name import Name
 
 __all__ = [
-    "NameParams", "NodeJ1939", "Timing", "DtcEntry", "SupervisorDtcs", "PlantDtcs", "J1939Params",
+    "NameParams", "NodeJ1939", "Timing", "Diagnostics", "DtcEntry", "SupervisorDtcs", "PlantDtcs", "J1939Params",
     "load_j1939", "PROPRIETARY_SPN", "INPUT_MESSAGES", "input_fault",
 ]
 
@@ -104,6 +104,13 @@ class Timing:
 
 
 @dataclass(frozen=True)
+class Diagnostics:
+    """How the bus processes turn their state into faults (supervisor/diagnostics.py)."""
+
+    never_received_grace_s: float = param(0.0, 60.0)
+
+
+@dataclass(frozen=True)
 class DtcEntry:
     """One DTC: SPN, FMI, a name for people, the lamp it lights."""
 
@@ -166,6 +173,7 @@ class J1939Params:
     """``config/j1939.toml``."""
 
     timing: Timing
+    diagnostics: Diagnostics
     plant: NodeJ1939
     supervisor: NodeJ1939
     supervisor_dtc: SupervisorDtcs

@@ -133,8 +133,9 @@ class J1939Stack:
 
     # ------------------------------------------------------------------ time, faults and frames in
 
-    def start(self, now: float) -> list[Frame]:
-        return self.claimer.start(now)
+    def start(self, now: float, address: int | None = None, *, immediate: bool = False) -> list[Frame]:
+        """Claim (see :meth:`AddressClaimer.start`)."""
+        return self.claimer.start(now, address, immediate=immediate)
 
     def set_faults(self, present: set[str] | frozenset[str], now: float) -> bool:
         """The faults present now (keys of the DTC table); True when the active DTCs changed (DM1 goes at the next poll)."""
