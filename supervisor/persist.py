@@ -10,8 +10,17 @@ Format: one JSON document, ``<state dir>/supervisor-state.json``::
     {"format": "ess-supervisor-state", "version": 1, "snapshot_version": 1,
      "identity": {"machine_id": "...", "dbc_sha256": "..."},
      "written": {"wall_s": 1765800000.123, "boot_id": "...", "boottime_s": 1234.567},
-     "supervisor": {"ess": {...EssController.snapshot()...}, "crank_min_V": 10.8 | null},
+     "supervisor": {"ess": {...EssController.snapshot()...}, "crank_min_V": 10.8 | null,
+                    "j1939": {"name": "0x...", "address": 39 | null,
+                              "dtcs": {"active": {fault: [oc, since_s]}, "previous": {...}, "suppressed": [...]}}},
      "sha256": "<sha256 of the document without this key, canonical JSON>"}
+
+``supervisor.j1939`` (issue 18: the DTCs survive a restart with the protection state, and a
+restarted supervisor re-claims the address it held) is optional: a file without it (written
+before it existed) is read as before - no DTCs, the preferred address claimed - and a reader that
+does not know it ignores it, so the format stays version 1.  A ``j1939`` part that cannot be read
+(an unknown fault name, a count out of range) is refused on its own: the protection state is
+still restored, the DTCs start empty (supervisor/process.py logs it).
 
 Why a JSON file written by temp + fsync + rename, not SQLite in WAL mode: the state is one record
 of < 1 kB rewritten whole a few times a minute at most (on a state change), read once at start;

@@ -87,6 +87,7 @@ class NetworkLayer:
         self._mapped_for: tuple[int | None, int | None] = (-1, -1)
         self._sent: deque[tuple[int, bytes]] = deque(maxlen=ECHO_MEMORY)
         self._next_poll = -1e300
+        self._faults_seen: frozenset[str] | None = None
         self.rejected: Counter[str] = Counter()
         self.withheld = 0
         self.own_echoes = 0
@@ -137,7 +138,12 @@ class NetworkLayer:
         return self._out(out)
 
     def set_faults(self, present: frozenset[str] | set[str], now: float) -> None:
-        """The node's faults now (DTC table keys); a change sends DM1 at the next poll."""
+        """The node's faults now (DTC table keys); a change sends DM1 at the next poll.  Called
+        every control step: the same set as last time is a no-op (nothing in the store depends
+        on repeating it)."""
+        if present == self._faults_seen:
+            return
+        self._faults_seen = frozenset(present)
         if self.stack.set_faults(present, now):
             self._next_poll = -1e300  # DM1 on change: at once
 
@@ -185,8 +191,11 @@ class NetworkLayer:
         return {"name": f"0x{self.stack.node.name.name().value:016X}", "address": self.stack.address, "dtcs": self.stack.store.to_dict()}
 
     def snapshot_key(self) -> tuple[object, ...]:
+        """Changes when :meth:`snapshot` says something new (compared every tick: cheap).  The
+        store's version moves with every change of the active list (and so of the counts and the
+        previously active list, except DM3's clear: the length of that list covers it)."""
         st = self.stack.store
-        return (self.stack.address, tuple((k, e.oc) for k, e in st.active.items()), tuple((k, e.oc) for k, e in st.previous.items()), tuple(sorted(st._suppressed)))
+        return (self.stack.address, st.version, len(st.previous))
 
     def restore(self, d: dict[str, Any]) -> int | None:
         """Take back :meth:`snapshot` (DTCs into the store); returns the address held before when

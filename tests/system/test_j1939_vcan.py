@@ -99,3 +99,51 @@ def test_kernel_j1939_and_can_utils_interoperate_with_the_supervisors_stack(tmp_
     our_name = p.supervisor.name.name().to_bytes()
     i_acd = claims.index((39, bytes.fromhex("0500000000000020")))
     assert (128, our_name) in claims[i_acd:]
+
+
+PROCS_SCRIPT = HERE / "vcan" / "j1939_procs_interop.sh"
+
+
+@pytest.mark.skipif(_how()[0] is None, reason=_how()[1] or "vcan unavailable")
+def test_the_real_processes_interoperate_with_the_kernel_j1939_and_can_utils(tmp_path: Path) -> None:
+    """``ess supervisor`` and ``ess plant`` on vcan0 (tests/system/vcan/j1939_procs_interop.sh):
+    the real fault (the plant gone, every input stale) as a multi-DTC DM1 that the kernel's J1939
+    socket reassembles and that decodes to the DTCs the supervisor reports; a ``cansend`` request
+    answered; ``j1939acd`` taking address 39 moves the supervisor to 128."""
+    from test_procs_vcan import run_script
+
+    out = run_script(PROCS_SCRIPT, tmp_path, timeout_s=1500)
+    logs = {n: (out / n).read_text()[-3000:] for n in ("setup.log", "supervisor.log", "plant.log", "kernel_rx.err", "j1939acd.log") if (out / n).exists()}
+    assert (out / "rc").read_text().split() == ["0"], logs
+    p = params()
+    table = p.dtc_table("supervisor")
+    sup = json.loads((out / "supervisor.json").read_text())["j1939"]
+    kernel = [json.loads(line) for line in (out / "kernel_rx.jsonl").read_text().splitlines() if line.strip()]
+    frames = parse_candump(out / "candump.log")
+
+    # 1. the kernel's TP reassembly: a multi-DTC DM1 from 39 decoding to the supervisor's DTCs
+    dm1 = [bytes.fromhex(m["data"]) for m in kernel if m["pgn"] == PGN_DM1 and m["sa"] in (39, 128) and len(m["data"]) > 16]
+    assert dm1, f"the kernel socket got no multi-DTC DM1: {sorted({(m['pgn'], m['sa']) for m in kernel})}"
+    got = {(d.spn, d.fmi, d.oc) for d in decode_dm(dm1[-1]).dtcs}
+    want = {(table[k].spn, table[k].fmi, sup["occurrences"][k]) for k in sup["active_dtcs"]}
+    assert got == want, (got, want)
+    stale = {"plant_crank_stale", "plant_elec_stale", "plant_operator_stale", "plant_machine_stale"}
+    assert stale <= set(sup["active_dtcs"])
+
+    # 2. cansend's request for SOFT answered (by BAM: the kernel reassembles it too)
+    soft = [bytes.fromhex(m["data"]) for m in kernel if m["pgn"] == PGN_SOFT and m["sa"] == 39]
+    assert soft and soft[0] == p.supervisor.soft_payload()
+    t_req = next(t for t, fid, data in frames if fid == 0x18EA27F9 and data == bytes.fromhex("DAFE00"))
+    t_ans = next(t for t, fid, data in frames if t >= t_req and parse_id(fid).sa == 39 and data[:1] == b"\x20" and data[5:8] == bytes.fromhex("DAFE00"))
+    print(f"SOFT request -> BAM announcement {1e3 * (t_ans - t_req):.1f} ms (in the VM)")
+
+    # 3. j1939acd took 39; the supervisor moved to 128 and its commands came from there
+    assert sup["state"] == "claimed" and sup["address"] == 128, sup["claim_events"]
+    claims = [(t, parse_id(fid).sa, data) for t, fid, data in frames if parse_id(fid).pgn == PGN_ADDRESS_CLAIMED]
+    t_acd = next(t for t, sa, data in claims if sa == 39 and data == bytes.fromhex("0500000000000020"))
+    t_128 = next(t for t, sa, data in claims if t >= t_acd and sa == 128 and data == p.supervisor.name.name().to_bytes())
+    late_39 = [fid for t, fid, data in frames if t > t_128 + 0.1 and parse_id(fid).sa == 39 and parse_id(fid).pgn not in (PGN_ADDRESS_CLAIMED,)]
+    assert not late_39, [hex(f) for f in late_39[:5]]
+    assert [fid for t, fid, data in frames if t > t_128 and parse_id(fid).sa == 128 and parse_id(fid).pgn == PGN_DM1] or [
+        fid for t, fid, data in frames if t > t_128 and parse_id(fid).sa == 128 and parse_id(fid).pgn == 0xEC00
+    ]
