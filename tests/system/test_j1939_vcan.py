@@ -129,6 +129,9 @@ def test_the_real_processes_interoperate_with_the_kernel_j1939_and_can_utils(tmp
     assert got == want, (got, want)
     stale = {"plant_crank_stale", "plant_elec_stale", "plant_operator_stale", "plant_machine_stale"}
     assert stale <= set(sup["active_dtcs"])
+    # j1939cat (can-utils, the command docs/J1939.md gives) received the same multi-DTC DM1 payload
+    cat = (out / "j1939cat_dm1.bin").read_bytes() if (out / "j1939cat_dm1.bin").exists() else b""
+    assert dm1[-1] in cat, ((out / "j1939cat.err").read_text()[-500:] if (out / "j1939cat.err").exists() else "", cat[:64].hex())
 
     # 2. cansend's request for SOFT answered (by BAM: the kernel reassembles it too)
     soft = [bytes.fromhex(m["data"]) for m in kernel if m["pgn"] == PGN_SOFT and m["sa"] == 39]

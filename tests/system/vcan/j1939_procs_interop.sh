@@ -37,6 +37,9 @@ candump -L vcan0 > "$OUT/candump.log" &
 CD=$!
 "$PY" "$HERE/j1939_kernel_rx.py" vcan0 1200 "$OUT/stop" > "$OUT/kernel_rx.jsonl" 2> "$OUT/kernel_rx.err" &
 RX=$!
+# can-utils' own J1939 receiver as docs/J1939.md shows it: every DM1 (PGN 0x0FECA), BAM reassembled by the kernel
+j1939cat -B -r vcan0:,0x0feca > "$OUT/j1939cat_dm1.bin" 2> "$OUT/j1939cat.err" &
+JC=$!
 RC=0
 BUS="--interface socketcan --channel vcan0"
 "$PY" -m supervisor.process --log-level INFO --mode realtime $BUS --summary "$OUT/supervisor.json" > "$OUT/supervisor.log" 2>&1 &
@@ -54,6 +57,7 @@ sleep 3  # DM1 from 128
 kill -TERM $SUP
 wait $SUP || RC=26
 kill $ACD 2>/dev/null
+kill $JC 2>/dev/null
 sleep 0.5
 touch "$OUT/stop"
 wait $RX || RC=27
