@@ -88,6 +88,7 @@ class NetworkLayer:
         self._sent: deque[tuple[int, bytes]] = deque(maxlen=ECHO_MEMORY)
         self._next_poll = -1e300
         self._faults_seen: frozenset[str] | None = None
+        self._can_send = False  # the stack's, as of the last call into it (every change of it goes through _after)
         self.rejected: Counter[str] = Counter()
         self.withheld = 0
         self.own_echoes = 0
@@ -150,10 +151,9 @@ class NetworkLayer:
     # ------------------------------------------------------------------ frames
     def tx_id(self, nominal_id: int) -> int | None:
         """The identifier an application frame goes out with, or None: withheld (no address)."""
-        if not self.stack.can_send:
+        if not self._can_send:
             self.withheld += 1
             return None
-        self._remap()
         return self._tx_map.get(nominal_id, nominal_id)
 
     def on_frame(self, can_id: int, data: bytes, now: float, *, extended: bool = True) -> tuple[int | None, list[Frame]]:
@@ -272,6 +272,7 @@ class NetworkLayer:
                 self.log.append(LayerEvent("tp_drop", f"{e.kind} PGN {e.pgn} from {e.sa}: {e.reason} ({e.detail})", e.t))
         if len(self.log) > 200:
             del self.log[:-200]
+        self._can_send = self.stack.can_send
         self._remap()
 
 
