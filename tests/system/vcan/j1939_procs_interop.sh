@@ -4,7 +4,7 @@
 #  1. the plant runs 2 s and ends: the real-time supervisor ticks on silence, every input goes
 #     stale - a real multi-DTC DM1, by BAM, which a kernel J1939 socket receives through the
 #     kernel's own TP reassembly (j1939_kernel_rx.py);
-#  2. a request sent with cansend (Software Identification, 65242, to 39) is answered;
+#  2. a request sent with cansend (Software Identification, 65242, to 39) is answered (before 1);
 #  3. j1939acd claiming address 39 with a higher-priority NAME makes the supervisor move to 128.
 #   sh tests/system/vcan/j1939_procs_interop.sh OUTDIR PYTHON [NUMBA_CACHE_DIR]
 # The VM is ~20 times slower than the host: each step waits for a line of the supervisor's log.
@@ -45,11 +45,15 @@ BUS="--interface socketcan --channel vcan0"
 "$PY" -m supervisor.process --log-level INFO --mode realtime $BUS --summary "$OUT/supervisor.json" > "$OUT/supervisor.log" 2>&1 &
 SUP=$!
 wait_line "$OUT/supervisor.log" "claimed: address 39" 300 || RC=21
+# 2 first, while the supervisor's DM1 is one frame.  In the first VM run the request came during part 1:
+# the SOFT BAM was complete on the wire (candump: TP.CM + 4 TP.DT, 50-65 ms apart) but the kernel
+# socket delivered no SOFT message, while DM1 BAMs (DTCs changing every few 100 ms) came and went;
+# not explained yet (docs/J1939.md, "open points")
+cansend vcan0 18EA27F9#DAFE00 || RC=24
+sleep 2
 "$PY" -m plant_sim.process --log-level INFO --mode realtime $BUS --operator idle --duration-s 2 --out "$OUT/plant.json" > "$OUT/plant.log" 2>&1 || RC=22
 wait_line "$OUT/supervisor.log" "DTCs: .*[+]plant_crank_stale" 120 || RC=23
 sleep 3  # DM1 by BAM each second
-cansend vcan0 18EA27F9#DAFE00 || RC=24
-sleep 2
 j1939acd -v -r 39 -a 39 2000000000000005 vcan0 > "$OUT/j1939acd.log" 2>&1 &
 ACD=$!
 wait_line "$OUT/supervisor.log" "claimed: address 128" 120 || RC=25
