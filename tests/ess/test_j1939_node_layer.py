@@ -144,3 +144,28 @@ def test_a_contender_stack_is_not_a_peer():
     _deliver(tool.start(2.0), sup, plant, t=2.0)
     assert sup.summary()["peers"] and sup.peer_address == 0
     assert sup.on_frame(with_source(ID["PLANT_CRANK"], 249), bytes(8), 2.1) == (None, [])
+
+
+def test_flapping_faults_give_whole_bam_sessions_only():
+    """DTCs changing every 100 ms (flapping inputs): every DM1 BAM that goes out is whole - an
+    announcement, then all its packets in order - as a watching receiver (a kernel socket) sees it."""
+    from ess.j1939.tp import TpDrop, TpMessage, TpReceiver
+
+    sup, _ = _claimed()
+    watcher = TpReceiver(None)
+    sets = [frozenset({"plant_elec_stale", "plant_operator_stale", "et1_stale"}), frozenset({"plant_operator_stale", "et1_stale"})]
+    got, drops = [], []
+    t = 0.3
+    for k in range(2500):  # 5 s at 2 ms
+        t = round(0.3 + 0.002 * k, 6)
+        if k % 50 == 0:
+            sup.set_faults(sets[(k // 50) % 2], t)
+        for f in sup.poll(t):
+            if parse_id(f.can_id).pgn in (0xEC00, 0xEB00):
+                _, evs = watcher.feed(f.can_id, f.data, t)
+                got += [e for e in evs if isinstance(e, TpMessage)]
+                drops += [e for e in evs if isinstance(e, TpDrop)]
+        _, evs = watcher.poll(t)
+        drops += [e for e in evs if isinstance(e, TpDrop)]
+    assert not drops, drops[:3]
+    assert len(got) >= 20 and all(len(m.data) in (10, 14) for m in got)
