@@ -112,7 +112,11 @@ def test_the_real_processes_interoperate_with_the_kernel_j1939_and_can_utils(tmp
     answered; ``j1939acd`` taking address 39 moves the supervisor to 128."""
     from test_procs_vcan import run_script
 
-    out = run_script(PROCS_SCRIPT, tmp_path, timeout_s=1500)
+    check_procs_run(run_script(PROCS_SCRIPT, tmp_path, timeout_s=1500))
+
+
+def check_procs_run(out: Path) -> None:
+    """The checks of one run's OUT directory (apart, so a kept run can be checked again)."""
     logs = {n: (out / n).read_text()[-3000:] for n in ("setup.log", "supervisor.log", "plant.log", "kernel_rx.err", "j1939acd.log") if (out / n).exists()}
     assert (out / "rc").read_text().split() == ["0"], logs
     p = params()
@@ -140,11 +144,15 @@ def test_the_real_processes_interoperate_with_the_kernel_j1939_and_can_utils(tmp
     t_ans = next(t for t, fid, data in frames if t >= t_req and parse_id(fid).sa == 39 and data[:1] == b"\x20" and data[5:8] == bytes.fromhex("DAFE00"))
     print(f"SOFT request -> BAM announcement {1e3 * (t_ans - t_req):.1f} ms (in the VM)")
 
-    # 3. j1939acd took 39; the supervisor moved to 128 and its commands came from there
+    # 3. j1939acd took 39; the supervisor moved to 128 (its Address Claimed there as the kernel's socket
+    # got it: candump -L in the loaded VM drops a frame now and then) and its frames came from there
     assert sup["state"] == "claimed" and sup["address"] == 128, sup["claim_events"]
+    assert [e["what"] for e in sup["claim_events"] if e["what"] in ("lost", "moved")] == ["lost", "moved"]
+    assert any(m["pgn"] == PGN_ADDRESS_CLAIMED and m["sa"] == 128 and bytes.fromhex(m["data"]) == p.supervisor.name.name().to_bytes() for m in kernel)
     claims = [(t, parse_id(fid).sa, data) for t, fid, data in frames if parse_id(fid).pgn == PGN_ADDRESS_CLAIMED]
     t_acd = next(t for t, sa, data in claims if sa == 39 and data == bytes.fromhex("0500000000000020"))
-    t_128 = next(t for t, sa, data in claims if t >= t_acd and sa == 128 and data == p.supervisor.name.name().to_bytes())
+    t_128 = next(t for t, fid, data in frames if t >= t_acd and parse_id(fid).sa == 128)
+    assert t_128 - t_acd >= 0.25 - 0.01  # nothing from 128 before its claim stood
     late_39 = [fid for t, fid, data in frames if t > t_128 + 0.1 and parse_id(fid).sa == 39 and parse_id(fid).pgn not in (PGN_ADDRESS_CLAIMED,)]
     assert not late_39, [hex(f) for f in late_39[:5]]
     assert [fid for t, fid, data in frames if t > t_128 and parse_id(fid).sa == 128 and parse_id(fid).pgn == PGN_DM1] or [
