@@ -1,0 +1,239 @@
+"""ESS state-machine behaviour that the full mutation run of issue 16 (docs/MUTATION.md) found
+unpinned: each transition at its exact threshold (the stopped speed, the run-down time, idle
+speed in a crank, a handover and a late fire, the re-fire speed), the words of each failed start
+and fault, the safe side of invalid inputs in STOPPING and START_FAILED, the battery debounce
+starting afresh after a recovery, the most active control when the dead bands differ, and what
+restore()/adopt() make of a snapshot (a short cool-down left, stops an hour old, an older layout
+without the re-fire flag, a latched state with the engine at idle)."""
+
+from __future__ import annotations
+
+from supervisor.codes import EssState, RestartReason, StartPhase
+from supervisor.stop_start.controller import EssController
+from ess_support import inputs, params, stopped
+
+P = params()
+IDLE_MIN = P.engine.idle_speed_min_rpm  # 800
+COOL = P.starter.attempt_cooldown_s  # 5 s
+still = {"engine_speed_rpm": 0.0, "start_phase": StartPhase.IDLE}
+
+
+def _restarted(snap: dict[str, object] | None, t: float = 1000.0) -> EssController:
+    n = EssController(P)
+    n.restore(snap, t)
+    return n
+
+
+def _stopping(t: float = 1000.0) -> EssController:
+    """STOPPING entered at ``t`` (a supervisor restart found the ESS stop under way at 600 rpm)."""
+    n = _restarted({"state": "STOPPING"}, t)
+    n.adopt(inputs(t_s=t, engine_speed_rpm=600.0, start_phase=StartPhase.IDLE))
+    assert n.state is EssState.STOPPING
+    return n
+
+
+def _cranking(t0: float = 0.0) -> EssController:
+    """A key start at ``t0`` from a still engine: CRANKING, crank started at ``t0``."""
+    c = EssController(P)
+    out = c.update(inputs(t_s=t0, key=2, **still))
+    assert out.state is EssState.CRANKING
+    return c
+
+
+def _crank(t: float, **kw: object) -> dict[str, object]:
+    return {"t_s": t, "key": 2, "engine_speed_rpm": 200.0, "start_phase": StartPhase.CRANKING, **kw}
+
+
+# --------------------------------------------------------------------------- STOPPING
+
+
+def test_an_engine_exactly_at_the_stopped_speed_is_stopped() -> None:
+    n = _stopping()
+    out = n.update(inputs(t_s=1000.5, engine_speed_rpm=P.engine.engine_stopped_speed_max_rpm, start_phase=StartPhase.IDLE))
+    assert out.state is EssState.STOPPED
+
+
+def test_the_run_down_fault_comes_after_the_run_down_time_and_says_how_long() -> None:
+    n = _stopping()
+    limit = P.engine.rundown_time_max_s
+    out = n.update(inputs(t_s=1000.0 + limit, engine_speed_rpm=100.0, start_phase=StartPhase.IDLE))
+    assert out.state is EssState.STOPPING  # exactly at the limit: not yet
+    out = n.update(inputs(t_s=1000.0 + limit + 0.125, engine_speed_rpm=100.0, start_phase=StartPhase.IDLE))
+    assert out.state is EssState.FAULT and out.engine_request == "run"
+    assert out.events == (f"STOPPING -> FAULT: engine still at 100 rpm {limit + 0.125:.1f} s after the fuel cut",)
+
+
+def test_invalid_inputs_in_the_run_down_evaluate_no_restart_and_no_refire() -> None:
+    n = _stopping()
+    out = n.update(inputs(t_s=1000.125, engine_speed_rpm=600.0, start_phase=StartPhase.IDLE, inputs_invalid=True, lock_lever_engaged=False, joystick_left_x=0.5))
+    assert out.state is EssState.STOPPING and out.restarts == 0 and not out.starter_permitted
+    assert "restart triggers not evaluated: inputs stale or invalid" in out.events
+
+
+# --------------------------------------------------------------------------- CRANKING, HANDOVER
+
+
+def test_stale_inputs_during_the_crank_fail_the_start_in_words() -> None:
+    c = _cranking()
+    out = c.update(inputs(**_crank(0.125, inputs_stale=True)))
+    assert out.state is EssState.START_FAILED and out.failed_starts == 1
+    assert out.events == (f"CRANKING -> START_FAILED: start failed (inputs stale or invalid during the crank); retry after {COOL:.1f} s cool-down",)
+
+
+def test_an_identifier_conflict_during_the_crank_fails_the_start_in_words() -> None:
+    c = _cranking()
+    out = c.update(inputs(**_crank(0.125, id_conflict=True)))
+    assert out.state is EssState.START_FAILED and not out.starter_permitted
+    assert f"CRANKING -> START_FAILED: start failed (identifier conflict during the crank: starter off); retry after {COOL:.1f} s cool-down" in out.events
+
+
+def test_a_crank_reaching_exactly_idle_speed_hands_over_and_is_ready_there() -> None:
+    c = _cranking()
+    out = c.update(inputs(**_crank(0.5, engine_speed_rpm=IDLE_MIN)))  # start manager still cranking
+    assert out.state is EssState.HANDOVER
+    out = c.update(inputs(**_crank(0.625, engine_speed_rpm=IDLE_MIN, start_phase=StartPhase.RUNNING)))
+    assert out.state is EssState.RUNNING and out.engine_request == "run"
+
+
+def test_invalid_inputs_during_the_handover_fail_the_start_in_words() -> None:
+    c = _cranking()
+    assert c.update(inputs(**_crank(0.5, engine_speed_rpm=600.0, start_phase=StartPhase.HANDOVER))).state is EssState.HANDOVER
+    out = c.update(inputs(**_crank(0.625, engine_speed_rpm=600.0, start_phase=StartPhase.HANDOVER, inputs_invalid=True)))
+    assert out.state is EssState.START_FAILED
+    assert out.events == (f"HANDOVER -> START_FAILED: start failed (inputs stale or invalid during the handover); retry after {COOL:.1f} s cool-down",)
+
+
+def test_a_handover_that_never_reaches_idle_fails_with_the_time_since_the_crank_start() -> None:
+    t0 = 20.0
+    c = _cranking(t0)
+    assert c.update(inputs(**_crank(t0 + 0.5, engine_speed_rpm=600.0, start_phase=StartPhase.HANDOVER))).state is EssState.HANDOVER
+    limit = P.starter.crank_time_max_s + P.starter.handover_time_max_s
+    out = c.update(inputs(**_crank(t0 + limit, engine_speed_rpm=600.0, start_phase=StartPhase.HANDOVER)))
+    assert out.state is EssState.HANDOVER  # exactly at the limit: not yet
+    out = c.update(inputs(**_crank(t0 + limit + 0.125, engine_speed_rpm=600.0, start_phase=StartPhase.HANDOVER)))
+    assert out.events == (
+        f"HANDOVER -> START_FAILED: start failed (engine not ready {limit + 0.125:.1f} s after crank start (600 rpm)); retry after {COOL:.1f} s cool-down",
+    )
+
+
+def test_a_refire_exactly_at_the_refire_speed_goes_on() -> None:
+    n = _restarted({"state": "RUNNING"})
+    n.adopt(inputs(t_s=1000.0, engine_speed_rpm=600.0, start_phase=StartPhase.IDLE))
+    assert n.state is EssState.HANDOVER
+    out = n.update(inputs(t_s=1000.125, engine_speed_rpm=P.engine.refire_speed_min_rpm, start_phase=StartPhase.IDLE))
+    assert out.state is EssState.HANDOVER and out.engine_request == "run"
+    out = n.update(inputs(t_s=1000.25, engine_speed_rpm=P.engine.refire_speed_min_rpm - 1.0, start_phase=StartPhase.IDLE))
+    assert out.state is EssState.STOPPING
+
+
+# --------------------------------------------------------------------------- START_FAILED
+
+
+def _failed() -> EssController:
+    c = _cranking()
+    assert c.update(inputs(**_crank(0.125, inputs_stale=True))).state is EssState.START_FAILED
+    return c
+
+
+def test_a_late_fire_exactly_at_idle_speed_makes_the_engine_ready() -> None:
+    c = _failed()
+    out = c.update(inputs(t_s=0.25, engine_speed_rpm=IDLE_MIN, start_phase=StartPhase.RUNNING))
+    assert out.state is EssState.RUNNING
+
+
+def test_no_retry_crank_on_invalid_inputs_after_the_cool_down() -> None:
+    c = _failed()
+    out = c.update(inputs(t_s=0.125 + COOL + 1.0, inputs_invalid=True, **still))
+    assert out.state is EssState.START_FAILED and not out.starter_permitted and not out.pinion_engage_permitted
+    assert out.start_attempts == 1
+    out = c.update(inputs(t_s=0.125 + COOL + 1.125, **still))  # valid again: the retry
+    assert out.state is EssState.CRANKING and out.start_attempts == 2 and out.restart_reason is RestartReason.RETRY
+
+
+# --------------------------------------------------------------------------- restart triggers
+
+
+def test_the_battery_debounce_starts_afresh_after_the_voltage_recovers() -> None:
+    c, _ = stopped()
+    low = P.restart.battery_voltage_restart_below_V - 0.2
+    deb = P.restart.battery_restart_debounce_s
+    t0 = 100.0
+    assert c.update(inputs(t_s=t0, battery_voltage_V=low, **still)).state is EssState.STOPPED
+    assert c.update(inputs(t_s=t0 + deb / 2, **still)).state is EssState.STOPPED  # recovered
+    t1 = t0 + deb / 2 + 0.125  # low again
+    assert c.update(inputs(t_s=t1, battery_voltage_V=low, **still)).state is EssState.STOPPED
+    assert c.update(inputs(t_s=t0 + deb, battery_voltage_V=low, **still)).state is EssState.STOPPED  # not the first dip's time
+    out = c.update(inputs(t_s=t1 + deb, battery_voltage_V=low, **still))
+    assert out.state is EssState.CRANKING and out.restart_reason is RestartReason.BATTERY_VOLTAGE_LOW
+
+
+def test_a_joystick_beyond_its_band_restarts_while_a_pedal_is_within_its_wider_band() -> None:
+    p = params(**{"stop.travel_dead_band_frac": 0.30})
+    c, t = stopped(p, lock_lever_engaged=False)
+    out = c.update(inputs(t_s=t + 1.0, lock_lever_engaged=False, joystick_left_x=0.15, travel_left=0.25, **still))
+    assert out.restart_reason is RestartReason.OPERATOR_CONTROL and out.state is EssState.CRANKING
+    assert "restart: joystick_left_x +0.15 beyond dead band 0.10" in out.events
+
+
+def test_of_equally_displaced_controls_the_first_is_named() -> None:
+    c, t = stopped(lock_lever_engaged=False)
+    out = c.update(inputs(t_s=t + 1.0, lock_lever_engaged=False, joystick_left_x=-0.5, travel_right=0.5, **still))
+    assert "restart: joystick_left_x -0.50 beyond dead band 0.10" in out.events
+
+
+# --------------------------------------------------------------------------- restore() and adopt()
+
+
+def test_a_cool_down_of_less_than_a_second_left_is_restored() -> None:
+    n = _restarted({"state": "KEY_OFF", "cooldown_left_s": 0.5})
+    assert n.snapshot(1000.0)["cooldown_left_s"] == 0.5
+    n.adopt(inputs(t_s=1000.0, key=2, **still))
+    out = n.update(inputs(t_s=1000.25, key=2, **still))
+    assert out.state is EssState.KEY_OFF and not out.pinion_engage_permitted  # key start refused: cool-down
+    out = n.update(inputs(t_s=1000.5, key=2, **still))
+    assert out.state is EssState.CRANKING
+
+
+def test_stops_an_hour_old_or_older_are_not_restored() -> None:
+    n = _restarted({"state": "RUNNING", "stop_ages_s": [3600.5, 3600.0, 10.0]}, 5000.0)
+    assert n.snapshot(5000.0)["stop_ages_s"] == [10.0]
+
+
+def test_a_handover_snapshot_without_the_refire_field_is_a_cut_crank() -> None:
+    n = _restarted({"state": "HANDOVER"})  # an older layout: no "refire"
+    events = n.adopt(inputs(t_s=1000.0, **still))
+    assert n.state is EssState.START_FAILED and n.failed_starts == 1
+    assert events == [f"KEY_OFF -> START_FAILED: start failed (supervisor restart: the crank under way was cut); retry after {COOL:.1f} s cool-down"]
+
+
+def test_a_crank_cut_by_the_restart_says_so() -> None:
+    n = _restarted({"state": "CRANKING", "refire": False})
+    events = n.adopt(inputs(t_s=1000.0, **still))
+    assert events == [f"KEY_OFF -> START_FAILED: start failed (supervisor restart: the crank under way was cut); retry after {COOL:.1f} s cool-down"]
+
+
+def test_a_latched_state_with_the_engine_exactly_at_idle_is_not_kept() -> None:
+    n = _restarted({"state": "FAULT"})
+    assert n.adopt(inputs(t_s=1000.0, engine_speed_rpm=IDLE_MIN)) == []
+    assert n.state is EssState.KEY_OFF
+    assert n.update(inputs(t_s=1000.0, engine_speed_rpm=IDLE_MIN)).state is EssState.RUNNING
+
+
+def test_an_engine_exactly_at_idle_is_adopted_as_running_not_refired() -> None:
+    n = _restarted({"state": "RUNNING"})
+    assert n.adopt(inputs(t_s=1000.0, engine_speed_rpm=IDLE_MIN)) == [] and n.state is EssState.KEY_OFF
+    out = n.update(inputs(t_s=1000.0, engine_speed_rpm=IDLE_MIN))
+    assert out.state is EssState.RUNNING and out.events[0] == f"KEY_OFF -> RUNNING: engine ready at {IDLE_MIN:.0f} rpm"
+
+
+def test_an_engine_exactly_at_the_refire_speed_is_refired_at_adoption() -> None:
+    n = _restarted({"state": "RUNNING"})
+    speed = P.engine.refire_speed_min_rpm
+    assert n.adopt(inputs(t_s=1000.0, engine_speed_rpm=speed, start_phase=StartPhase.IDLE)) == [
+        f"KEY_OFF -> HANDOVER: supervisor restart: re-fire during run-down at {speed:.0f} rpm"
+    ]
+
+
+def test_a_restored_start_failed_says_the_cool_down_left() -> None:
+    n = _restarted({"state": "START_FAILED", "cooldown_left_s": 0.5})
+    assert n.adopt(inputs(t_s=1000.0, **still)) == ["KEY_OFF -> START_FAILED: supervisor restart: START_FAILED restored, cool-down 0.5 s left"]
