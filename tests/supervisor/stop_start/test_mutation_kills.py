@@ -237,3 +237,27 @@ def test_an_engine_exactly_at_the_refire_speed_is_refired_at_adoption() -> None:
 def test_a_restored_start_failed_says_the_cool_down_left() -> None:
     n = _restarted({"state": "START_FAILED", "cooldown_left_s": 0.5})
     assert n.adopt(inputs(t_s=1000.0, **still)) == ["KEY_OFF -> START_FAILED: supervisor restart: START_FAILED restored, cool-down 0.5 s left"]
+
+
+# --------------------------------------------------------------------------- automatic restarts, seat empty
+
+
+def test_automatic_restarts_with_the_seat_empty_go_ahead_while_the_lock_lever_is_engaged() -> None:
+    """Battery, coolant and off-time restarts are not the operator's: with nobody in the seat they
+    are allowed while the lock lever holds the hydraulics off (an operator request is not)."""
+    deb = P.restart.battery_restart_debounce_s
+    low_v = P.restart.battery_voltage_restart_below_V - 0.2
+    cold = P.restart.coolant_restart_below_C - 5.0
+    for low, reason in (({"battery_voltage_V": low_v}, RestartReason.BATTERY_VOLTAGE_LOW), ({"coolant_temp_C": cold}, RestartReason.COOLANT_COLD)):
+        c, _ = stopped()
+        c.update(inputs(t_s=100.0, seat_occupied=False, **low, **still))
+        out = c.update(inputs(t_s=100.0 + deb, seat_occupied=False, **low, **still))
+        assert out.state is EssState.CRANKING and out.restart_reason is reason, (reason, out.events)
+
+
+def test_the_off_time_restart_says_how_long_the_engine_was_off() -> None:
+    c, t = stopped()  # the fuel cut one step (0.1 s) before t
+    out = c.update(inputs(t_s=t + 601.0, seat_occupied=False, **still))
+    assert out.state is EssState.CRANKING and out.restart_reason is RestartReason.MAX_OFF_TIME
+    off = P.restart.engine_off_time_max_s
+    assert f"restart: engine off 601 s >= {off:.0f} s" in out.events
