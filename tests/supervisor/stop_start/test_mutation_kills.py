@@ -70,6 +70,14 @@ def test_invalid_inputs_in_the_run_down_evaluate_no_restart_and_no_refire() -> N
     assert "restart triggers not evaluated: inputs stale or invalid" in out.events
 
 
+def test_a_restart_request_exactly_at_the_refire_speed_refires_the_run_down() -> None:
+    n = _stopping()
+    speed = P.engine.refire_speed_min_rpm
+    out = n.update(inputs(t_s=1000.125, engine_speed_rpm=speed, start_phase=StartPhase.IDLE, lock_lever_engaged=False, joystick_left_x=0.5))
+    assert out.state is EssState.HANDOVER and out.engine_request == "run" and not out.starter_permitted
+    assert f"STOPPING -> HANDOVER: re-fire during run-down at {speed:.0f} rpm (joystick_left_x +0.50 beyond dead band 0.10)" in out.events
+
+
 # --------------------------------------------------------------------------- CRANKING, HANDOVER
 
 
