@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from supervisor.codes import EssState, RestartReason, StartPhase
 from supervisor.stop_start.controller import EssController
-from ess_support import inputs, params, stopped
+from ess_support import inputs, params, running, stopped
 
 P = params()
 IDLE_MIN = P.engine.idle_speed_min_rpm  # 800
@@ -76,6 +76,36 @@ def test_a_restart_request_exactly_at_the_refire_speed_refires_the_run_down() ->
     out = n.update(inputs(t_s=1000.125, engine_speed_rpm=speed, start_phase=StartPhase.IDLE, lock_lever_engaged=False, joystick_left_x=0.5))
     assert out.state is EssState.HANDOVER and out.engine_request == "run" and not out.starter_permitted
     assert f"STOPPING -> HANDOVER: re-fire during run-down at {speed:.0f} rpm (joystick_left_x +0.50 beyond dead band 0.10)" in out.events
+
+
+def test_a_pending_restart_never_cranks_on_invalid_inputs() -> None:
+    n = _stopping()
+    op = {"lock_lever_engaged": False, "joystick_left_x": 0.5, "start_phase": StartPhase.IDLE}
+    out = n.update(inputs(t_s=1000.125, engine_speed_rpm=300.0, **op))  # below the re-fire speed: the restart waits
+    assert out.state is EssState.STOPPING and out.restarts == 1
+    out = n.update(inputs(t_s=1000.25, engine_speed_rpm=0.0, inputs_invalid=True, **op))
+    assert out.state is EssState.STOPPING and out.start_attempts == 0 and not out.starter_permitted
+    out = n.update(inputs(t_s=1000.375, engine_speed_rpm=0.0, **op))  # valid again: the crank
+    assert out.state is EssState.CRANKING and out.start_attempts == 1
+
+
+def test_a_restart_waiting_at_exactly_the_engagement_speed_waits_for_the_cool_down_and_says_so() -> None:
+    n = _restarted({"state": "STOPPING", "cooldown_left_s": 10.0})
+    n.adopt(inputs(t_s=1000.0, engine_speed_rpm=600.0, start_phase=StartPhase.IDLE))
+    speed = P.starter.pinion_engage_speed_max_rpm
+    out = n.update(inputs(t_s=1000.125, engine_speed_rpm=speed, start_phase=StartPhase.IDLE, lock_lever_engaged=False, joystick_left_x=0.5))
+    assert out.state is EssState.STOPPING and "restart waits: starter not permitted (inputs or cool-down)" in out.events
+
+
+# --------------------------------------------------------------------------- RUNNING
+
+
+def test_an_engine_exactly_at_the_stall_speed_has_not_stalled() -> None:
+    c = running()
+    out = c.update(inputs(t_s=0.125, engine_speed_rpm=P.engine.stall_speed_rpm))
+    assert out.state is EssState.RUNNING and out.engine_request == "run"
+    out = c.update(inputs(t_s=0.25, engine_speed_rpm=P.engine.stall_speed_rpm - 1.0))
+    assert out.state is EssState.FAULT and out.events[0] == "RUNNING -> FAULT: engine stalled: 399 rpm < 400 rpm without a stop request"
 
 
 # --------------------------------------------------------------------------- CRANKING, HANDOVER
