@@ -108,6 +108,18 @@ def test_an_engine_exactly_at_the_stall_speed_has_not_stalled() -> None:
     assert out.state is EssState.FAULT and out.events[0] == "RUNNING -> FAULT: engine stalled: 399 rpm < 400 rpm without a stop request"
 
 
+def test_a_restart_withheld_at_the_first_step_after_the_fuel_cut_is_reported() -> None:
+    c = running()
+    t = 0.0
+    while c.state is not EssState.STOPPING:
+        t += 0.125
+        c.update(inputs(t_s=t))
+        assert t < 60.0
+    out = c.update(inputs(t_s=t + 0.125, engine_speed_rpm=600.0, start_phase=StartPhase.IDLE, lock_lever_engaged=False, seat_occupied=False))
+    assert out.state is EssState.STOPPING and out.restarts == 0
+    assert out.events == ("restart withheld (lock lever released): seat empty",)
+
+
 # --------------------------------------------------------------------------- CRANKING, HANDOVER
 
 
