@@ -311,3 +311,17 @@ def test_the_off_time_restart_says_how_long_the_engine_was_off() -> None:
     assert out.state is EssState.CRANKING and out.restart_reason is RestartReason.MAX_OFF_TIME
     off = P.restart.engine_off_time_max_s
     assert f"restart: engine off 601 s >= {off:.0f} s" in out.events
+
+
+def test_a_late_fire_after_a_restored_start_failed_is_ready_without_a_trigger_latency() -> None:
+    n = _restarted({"state": "START_FAILED", "cooldown_left_s": 2.0})
+    n.adopt(inputs(t_s=1000.0, **still))
+    out = n.update(inputs(t_s=1000.125, engine_speed_rpm=850.0, start_phase=StartPhase.RUNNING))
+    assert out.state is EssState.RUNNING and out.events[0] == "START_FAILED -> RUNNING: engine ready at 850 rpm"
+
+
+def test_the_first_withheld_restart_after_adopting_a_stop_is_reported() -> None:
+    n = _restarted({"state": "STOPPED"})
+    assert n.adopt(inputs(t_s=1000.0, **still)) is not None and n.state is EssState.STOPPED
+    out = n.update(inputs(t_s=1000.125, lock_lever_engaged=False, seat_occupied=False, joystick_left_x=0.5, **still))
+    assert out.state is EssState.STOPPED and out.events == ("restart withheld (joystick_left_x +0.50 beyond dead band 0.10): seat empty",)
