@@ -325,3 +325,11 @@ def test_the_first_withheld_restart_after_adopting_a_stop_is_reported() -> None:
     assert n.adopt(inputs(t_s=1000.0, **still)) is not None and n.state is EssState.STOPPED
     out = n.update(inputs(t_s=1000.125, lock_lever_engaged=False, seat_occupied=False, joystick_left_x=0.5, **still))
     assert out.state is EssState.STOPPED and out.events == ("restart withheld (joystick_left_x +0.50 beyond dead band 0.10): seat empty",)
+
+
+def test_a_battery_exactly_at_the_stop_minimum_is_not_named_when_the_last_crank_sagged() -> None:
+    c = running()
+    v = P.stop.battery_voltage_stop_min_V
+    out = c.update(inputs(t_s=0.125, battery_voltage_V=v, last_crank_min_voltage_V=9.0))
+    crank_min = P.stop.crank_voltage_stop_min_V
+    assert any(f"BATTERY_VOLTAGE_LOW (last crank sagged to 9.00 V < {crank_min:.2f} V)" in e for e in out.events), out.events
