@@ -333,3 +333,79 @@ def test_a_battery_exactly_at_the_stop_minimum_is_not_named_when_the_last_crank_
     out = c.update(inputs(t_s=0.125, battery_voltage_V=v, last_crank_min_voltage_V=9.0))
     crank_min = P.stop.crank_voltage_stop_min_V
     assert any(f"BATTERY_VOLTAGE_LOW (last crank sagged to 9.00 V < {crank_min:.2f} V)" in e for e in out.events), out.events
+
+
+# --------------------------------------------------------------------------- the starter rule at its edges
+
+
+def test_in_a_cranks_handover_the_starter_is_permitted_up_to_the_crank_time_and_no_longer() -> None:
+    t0 = 20.0
+    c = _cranking(t0)
+    limit = P.starter.crank_time_max_s
+    t, out = t0, None
+    while t < t0 + limit:
+        t += 0.125
+        out = c.update(inputs(**_crank(t, engine_speed_rpm=600.0, start_phase=StartPhase.HANDOVER)))
+        assert out.state is EssState.HANDOVER and out.engine_request == "start"
+        assert out.starter_permitted, t  # one continuous crank: permitted above the engagement speed
+    out = c.update(inputs(**_crank(t0 + limit + 0.125, engine_speed_rpm=600.0, start_phase=StartPhase.HANDOVER)))
+    assert out.state is EssState.HANDOVER and not out.starter_permitted
+
+
+def test_a_retry_exactly_at_the_end_of_the_cool_down_cranks_with_the_starter() -> None:
+    c = _failed()  # failed at 0.125: cool-down until 0.125 + 5.0
+    out = c.update(inputs(t_s=0.125 + COOL - 0.125, **still))
+    assert out.state is EssState.START_FAILED and not out.pinion_engage_permitted
+    out = c.update(inputs(t_s=0.125 + COOL, **still))
+    assert out.state is EssState.CRANKING and out.starter_permitted and out.pinion_engage_permitted
+
+
+def test_a_key_start_exactly_at_the_engagement_speed_cranks_with_the_starter() -> None:
+    c = EssController(P)
+    out = c.update(inputs(t_s=0.0, key=2, engine_speed_rpm=P.starter.pinion_engage_speed_max_rpm, start_phase=StartPhase.IDLE))
+    assert out.state is EssState.CRANKING and out.starter_permitted
+
+
+def test_the_starter_stays_permitted_exactly_at_its_speed_limit() -> None:
+    c = _cranking()
+    vmax = P.starter.starter_speed_max_rpm
+    assert c.update(inputs(**_crank(0.125, engine_speed_rpm=600.0))).starter_permitted
+    out = c.update(inputs(**_crank(0.25, engine_speed_rpm=vmax, start_phase=StartPhase.HANDOVER)))
+    assert out.state is EssState.HANDOVER and out.starter_permitted
+    out = c.update(inputs(**_crank(0.375, engine_speed_rpm=vmax + 1.0, start_phase=StartPhase.HANDOVER)))
+    assert not out.starter_permitted
+
+
+# --------------------------------------------------------------------------- inhibit words
+
+
+def test_the_inhibit_words_of_stale_invalid_conflicting_and_disabled_inputs() -> None:
+    c = running()
+    out = c.update(inputs(t_s=0.125, inputs_stale=True, ess_enabled=False))
+    assert "stop inhibited: INPUT_STALE (an input is stale), ESS_DISABLED (ESS disabled)" in out.events
+    c.update(inputs(t_s=0.25))
+    out = c.update(inputs(t_s=0.375, inputs_invalid=True))
+    assert "stop inhibited: INPUT_INVALID (an input is invalid)" in out.events
+    c.update(inputs(t_s=0.5))
+    out = c.update(inputs(t_s=0.625, id_conflict=True))
+    assert "stop inhibited: INPUT_INVALID (identifier conflict: a frame with this node's identifier came from another sender)" in out.events
+
+
+# --------------------------------------------------------------------------- unexpected start at its edges
+
+
+def test_an_unexpected_start_counts_from_exactly_the_engagement_speed_and_above_its_own_limit() -> None:
+    n = _stopping()
+    low, limit = P.starter.pinion_engage_speed_max_rpm, P.engine.unexpected_start_speed_rpm
+    assert n.update(inputs(t_s=1000.125, engine_speed_rpm=low, start_phase=StartPhase.IDLE)).state is EssState.STOPPING  # run down
+    assert n.update(inputs(t_s=1000.25, engine_speed_rpm=limit, start_phase=StartPhase.IDLE)).state is EssState.STOPPING  # at the limit
+    out = n.update(inputs(t_s=1000.375, engine_speed_rpm=limit + 1.0, start_phase=StartPhase.IDLE))
+    assert out.state is EssState.FAULT and out.engine_request == "off" and not out.starter_permitted
+
+
+def test_the_drivers_own_key_off_run_down_is_not_an_unexpected_start() -> None:
+    c = running()
+    assert c.update(inputs(t_s=0.125, key=0, engine_speed_rpm=300.0)).state is EssState.KEY_OFF
+    assert c.update(inputs(t_s=0.25, key=0, engine_speed_rpm=300.0)).state is EssState.KEY_OFF
+    out = c.update(inputs(t_s=0.375, key=1, engine_speed_rpm=300.0))  # key back to run while it coasts
+    assert out.state is EssState.KEY_OFF
