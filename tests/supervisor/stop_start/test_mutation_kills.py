@@ -8,7 +8,7 @@ without the re-fire flag, a latched state with the engine at idle)."""
 
 from __future__ import annotations
 
-from supervisor.codes import EssState, RestartReason, StartPhase
+from supervisor.codes import EssState, InhibitReason, RestartReason, StartPhase, describe_inhibit
 from supervisor.stop_start.controller import EssController
 from ess_support import inputs, params, running, stopped
 
@@ -36,7 +36,7 @@ def _cranking(t0: float = 0.0) -> EssController:
     """A key start at ``t0`` from a still engine: CRANKING, crank started at ``t0``."""
     c = EssController(P)
     out = c.update(inputs(t_s=t0, key=2, **still))
-    assert out.state is EssState.CRANKING
+    assert out.state is EssState.CRANKING and out.engine_request == "start"
     return c
 
 
@@ -50,7 +50,7 @@ def _crank(t: float, **kw: object) -> dict[str, object]:
 def test_an_engine_exactly_at_the_stopped_speed_is_stopped() -> None:
     n = _stopping()
     out = n.update(inputs(t_s=1000.5, engine_speed_rpm=P.engine.engine_stopped_speed_max_rpm, start_phase=StartPhase.IDLE))
-    assert out.state is EssState.STOPPED
+    assert out.state is EssState.STOPPED and out.engine_request == "stop"
 
 
 def test_the_run_down_fault_comes_after_the_run_down_time_and_says_how_long() -> None:
@@ -383,7 +383,8 @@ def test_the_inhibit_words_of_stale_invalid_conflicting_and_disabled_inputs() ->
     c = running()
     out = c.update(inputs(t_s=0.125, inputs_stale=True, ess_enabled=False))
     assert "stop inhibited: INPUT_STALE (an input is stale), ESS_DISABLED (ESS disabled)" in out.events
-    c.update(inputs(t_s=0.25))
+    out = c.update(inputs(t_s=0.25))
+    assert f"stop inhibit cleared: {describe_inhibit(InhibitReason.INPUT_STALE | InhibitReason.ESS_DISABLED)}" in out.events
     out = c.update(inputs(t_s=0.375, inputs_invalid=True))
     assert "stop inhibited: INPUT_INVALID (an input is invalid)" in out.events
     c.update(inputs(t_s=0.5))
@@ -408,4 +409,4 @@ def test_the_drivers_own_key_off_run_down_is_not_an_unexpected_start() -> None:
     assert c.update(inputs(t_s=0.125, key=0, engine_speed_rpm=300.0)).state is EssState.KEY_OFF
     assert c.update(inputs(t_s=0.25, key=0, engine_speed_rpm=300.0)).state is EssState.KEY_OFF
     out = c.update(inputs(t_s=0.375, key=1, engine_speed_rpm=300.0))  # key back to run while it coasts
-    assert out.state is EssState.KEY_OFF
+    assert out.state is EssState.KEY_OFF and out.engine_request == "off"
