@@ -410,3 +410,41 @@ def test_the_drivers_own_key_off_run_down_is_not_an_unexpected_start() -> None:
     assert c.update(inputs(t_s=0.25, key=0, engine_speed_rpm=300.0)).state is EssState.KEY_OFF
     out = c.update(inputs(t_s=0.375, key=1, engine_speed_rpm=300.0))  # key back to run while it coasts
     assert out.state is EssState.KEY_OFF and out.engine_request == "off"
+
+
+# --------------------------------------------------------------------------- input validity, bands, the hourly cap
+
+
+def test_each_non_finite_crank_voltage_or_coolant_makes_the_inputs_invalid() -> None:
+    nan, inf = float("nan"), float("inf")
+    for bad in ({"last_crank_min_voltage_V": nan}, {"last_crank_min_voltage_V": -inf}, {"coolant_temp_C": inf}, {"coolant_temp_C": -inf}):
+        c = running()
+        out = c.update(inputs(t_s=0.125, **bad))
+        assert InhibitReason.INPUT_INVALID in out.inhibit, bad
+    c = running()  # +inf crank voltage ("no crank yet") and NaN coolant ("not known yet") are not invalid
+    out = c.update(inputs(t_s=0.125, last_crank_min_voltage_V=inf, coolant_temp_C=nan))
+    assert InhibitReason.INPUT_INVALID not in out.inhibit and InhibitReason.INPUT_STALE in out.inhibit
+
+
+def test_two_steps_at_the_same_time_are_both_valid() -> None:
+    c = running()
+    assert InhibitReason.INPUT_INVALID not in c.update(inputs(t_s=0.125)).inhibit
+    assert InhibitReason.INPUT_INVALID not in c.update(inputs(t_s=0.125)).inhibit
+    assert InhibitReason.INPUT_INVALID in c.update(inputs(t_s=0.0)).inhibit  # going back is invalid
+
+
+def test_a_last_crank_exactly_at_the_crank_voltage_minimum_stays_inside_its_band() -> None:
+    c = running()
+    v = P.stop.crank_voltage_stop_min_V  # (no hysteresis on this band: enter and stay at the same value)
+    for k in range(1, 4):
+        out = c.update(inputs(t_s=0.125 * k, last_crank_min_voltage_V=v))
+        assert InhibitReason.BATTERY_VOLTAGE_LOW not in out.inhibit, k
+
+
+def test_a_stop_exactly_an_hour_old_no_longer_counts_toward_the_cap() -> None:
+    n = EssController(params(**{"stop.stops_per_hour_max": 1}))
+    n.restore({"state": "RUNNING", "stop_ages_s": [10.0]}, 1000.0)  # the stop at 990
+    n.adopt(inputs(t_s=1000.0))
+    assert InhibitReason.STOPS_PER_HOUR_CAP in n.update(inputs(t_s=1000.0)).inhibit
+    assert InhibitReason.STOPS_PER_HOUR_CAP in n.update(inputs(t_s=990.0 + 3600.0 - 0.125)).inhibit
+    assert InhibitReason.STOPS_PER_HOUR_CAP not in n.update(inputs(t_s=990.0 + 3600.0)).inhibit
