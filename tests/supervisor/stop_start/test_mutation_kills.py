@@ -448,3 +448,9 @@ def test_a_stop_exactly_an_hour_old_no_longer_counts_toward_the_cap() -> None:
     assert InhibitReason.STOPS_PER_HOUR_CAP in n.update(inputs(t_s=1000.0)).inhibit
     assert InhibitReason.STOPS_PER_HOUR_CAP in n.update(inputs(t_s=990.0 + 3600.0 - 0.125)).inhibit
     assert InhibitReason.STOPS_PER_HOUR_CAP not in n.update(inputs(t_s=990.0 + 3600.0)).inhibit
+
+
+def test_stale_and_invalid_at_once_are_both_reported() -> None:
+    c = running()
+    out = c.update(inputs(t_s=0.125, inputs_stale=True, inputs_invalid=True))
+    assert InhibitReason.INPUT_STALE in out.inhibit and InhibitReason.INPUT_INVALID in out.inhibit
