@@ -454,3 +454,21 @@ def test_stale_and_invalid_at_once_are_both_reported() -> None:
     c = running()
     out = c.update(inputs(t_s=0.125, inputs_stale=True, inputs_invalid=True))
     assert InhibitReason.INPUT_STALE in out.inhibit and InhibitReason.INPUT_INVALID in out.inhibit
+
+
+def test_the_hourly_cap_is_reported_beside_the_other_reasons() -> None:
+    n = EssController(params(**{"stop.stops_per_hour_max": 1}))
+    n.restore({"state": "RUNNING", "stop_ages_s": [10.0]}, 1000.0)
+    n.adopt(inputs(t_s=1000.0))
+    out = n.update(inputs(t_s=1000.0, ess_enabled=False))
+    assert InhibitReason.STOPS_PER_HOUR_CAP in out.inhibit and InhibitReason.ESS_DISABLED in out.inhibit
+
+
+def test_the_idle_band_is_entered_afresh_after_every_start() -> None:
+    hi = P.engine.idle_speed_max_rpm
+    between = hi + P.hysteresis.idle_speed_rpm / 2  # inside the hysteresis, outside the entry band
+    c = running()  # at 900 rpm: inside the idle band
+    assert InhibitReason.NOT_AT_IDLE not in c.update(inputs(t_s=0.125, engine_speed_rpm=between)).inhibit  # stays (hysteresis)
+    assert c.update(inputs(t_s=0.25, key=0, engine_speed_rpm=between)).state is EssState.KEY_OFF
+    out = c.update(inputs(t_s=0.375, engine_speed_rpm=between))  # key back to run: engine ready
+    assert out.state is EssState.RUNNING and InhibitReason.NOT_AT_IDLE in out.inhibit
