@@ -472,3 +472,14 @@ def test_the_idle_band_is_entered_afresh_after_every_start() -> None:
     assert c.update(inputs(t_s=0.25, key=0, engine_speed_rpm=between)).state is EssState.KEY_OFF
     out = c.update(inputs(t_s=0.375, engine_speed_rpm=between))  # key back to run: engine ready
     assert out.state is EssState.RUNNING and InhibitReason.NOT_AT_IDLE in out.inhibit
+
+
+def test_every_reason_that_holds_is_in_the_inhibit_set_at_once() -> None:
+    R = InhibitReason
+    bad = dict(inputs_stale=True, ess_enabled=False, key=2, engine_speed_rpm=1100.0, soc_estimate=0.5, battery_voltage_V=12.0,
+               hydraulic_demand_frac=0.5, lock_lever_engaged=False, joystick_left_x=0.5)
+    common = R.INPUT_STALE | R.ESS_DISABLED | R.KEY_NOT_RUN | R.OPERATOR_ACTIVE | R.NOT_AT_IDLE | R.ENGINE_ON_TIME_SHORT | R.SOC_LOW | R.BATTERY_VOLTAGE_LOW | R.HYDRAULIC_DEMAND
+    for coolant, r in ((30.0, R.COOLANT_COLD), (110.0, R.COOLANT_HOT)):
+        c = running()
+        out = c.update(inputs(t_s=0.125, coolant_temp_C=coolant, **bad))
+        assert out.state is EssState.RUNNING and out.inhibit == common | r, describe_inhibit(out.inhibit)
