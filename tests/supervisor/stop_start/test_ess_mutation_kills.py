@@ -483,3 +483,9 @@ def test_every_reason_that_holds_is_in_the_inhibit_set_at_once() -> None:
         c = running()
         out = c.update(inputs(t_s=0.125, coolant_temp_C=coolant, **bad))
         assert out.state is EssState.RUNNING and out.inhibit == common | r, describe_inhibit(out.inhibit)
+
+
+def test_an_unknown_coolant_temperature_is_reported_beside_the_other_reasons() -> None:
+    c = running()
+    out = c.update(inputs(t_s=0.125, coolant_temp_C=float("nan"), ess_enabled=False))
+    assert InhibitReason.INPUT_STALE in out.inhibit and InhibitReason.ESS_DISABLED in out.inhibit
