@@ -489,3 +489,11 @@ def test_an_unknown_coolant_temperature_is_reported_beside_the_other_reasons() -
     c = running()
     out = c.update(inputs(t_s=0.125, coolant_temp_C=float("nan"), ess_enabled=False))
     assert InhibitReason.INPUT_STALE in out.inhibit and InhibitReason.ESS_DISABLED in out.inhibit
+
+
+def test_a_steps_events_are_said_once() -> None:
+    c = running()
+    out = c.update(inputs(t_s=0.125, key=0))
+    assert out.events == ("RUNNING -> KEY_OFF: key off",)
+    assert c.update(inputs(t_s=0.25, key=0)).events == ()  # the same decision again: no words
+    assert c.snapshot(0.25)["off_age_s"] is None  # key off: no ESS off-time runs
