@@ -496,4 +496,5 @@ def test_a_steps_events_are_said_once() -> None:
     out = c.update(inputs(t_s=0.125, key=0))
     assert out.events == ("RUNNING -> KEY_OFF: key off",)
     assert c.update(inputs(t_s=0.25, key=0)).events == ()  # the same decision again: no words
-    assert c.snapshot(0.25)["off_age_s"] is None  # key off: no ESS off-time runs
+    snap = c.snapshot(0.25)
+    assert snap["off_age_s"] is None and snap["refire"] is False  # key off: no ESS off-time runs, no re-fire
