@@ -498,3 +498,17 @@ def test_a_steps_events_are_said_once() -> None:
     assert c.update(inputs(t_s=0.25, key=0)).events == ()  # the same decision again: no words
     snap = c.snapshot(0.25)
     assert snap["off_age_s"] is None and snap["refire"] is False  # key off: no ESS off-time runs, no re-fire
+
+
+def test_the_step_that_stops_reports_the_inhibits_of_the_state_it_entered() -> None:
+    """The decision of a step with a transition says why the engine may not stop *after* it: the
+    stop that used up the hourly cap shows the cap at once."""
+    c = EssController(params(**{"stop.stops_per_hour_max": 1}))
+    c.update(inputs(t_s=0.0))
+    t, out = 0.0, None
+    while c.state is not EssState.STOPPING:
+        t += 0.125
+        out = c.update(inputs(t_s=t))
+        assert t < 60.0
+    assert out is not None and out.state is EssState.STOPPING and out.stops == 1
+    assert InhibitReason.STOPS_PER_HOUR_CAP in out.inhibit
