@@ -151,8 +151,10 @@ def check_procs_run(out: Path) -> None:
     assert any(m["pgn"] == PGN_ADDRESS_CLAIMED and m["sa"] == 128 and bytes.fromhex(m["data"]) == p.supervisor.name.name().to_bytes() for m in kernel)
     claims = [(t, parse_id(fid).sa, data) for t, fid, data in frames if parse_id(fid).pgn == PGN_ADDRESS_CLAIMED]
     t_acd = next(t for t, sa, data in claims if sa == 39 and data == bytes.fromhex("0500000000000020"))
-    t_128 = next(t for t, fid, data in frames if t >= t_acd and parse_id(fid).sa == 128)
-    assert t_128 - t_acd >= 0.25 - 0.01  # nothing from 128 before its claim stood
+    # its own Address Claimed from 128 follows j1939acd's at once; anything else from 128 only after
+    # that claim has stood 250 ms
+    t_128 = next(t for t, fid, data in frames if t >= t_acd and parse_id(fid).sa == 128 and parse_id(fid).pgn != PGN_ADDRESS_CLAIMED)
+    assert t_128 - t_acd >= 0.25 - 0.01  # nothing but the claim from 128 before its claim stood
     late_39 = [fid for t, fid, data in frames if t > t_128 + 0.1 and parse_id(fid).sa == 39 and parse_id(fid).pgn not in (PGN_ADDRESS_CLAIMED,)]
     assert not late_39, [hex(f) for f in late_39[:5]]
     assert [fid for t, fid, data in frames if t > t_128 and parse_id(fid).sa == 128 and parse_id(fid).pgn == PGN_DM1] or [
