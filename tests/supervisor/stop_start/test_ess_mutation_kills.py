@@ -133,8 +133,13 @@ def test_stale_inputs_during_the_crank_fail_the_start_in_words() -> None:
 def test_an_identifier_conflict_during_the_crank_fails_the_start_in_words() -> None:
     c = _cranking()
     out = c.update(inputs(**_crank(0.125, id_conflict=True)))
-    assert out.state is EssState.START_FAILED and not out.starter_permitted
-    assert f"CRANKING -> START_FAILED: start failed (identifier conflict during the crank: starter off); retry after {COOL:.1f} s cool-down" in out.events
+    # a crank cut by a conflict counts as failed but is not retried (the request may have been forged):
+    # a key start goes back to KEY_OFF and needs a new key request once the conflict has cleared
+    assert out.state is EssState.KEY_OFF and not out.starter_permitted and out.failed_starts == 1
+    assert (
+        "CRANKING -> KEY_OFF: start failed (identifier conflict during the crank: starter off); not retried: the request "
+        f"may have been forged - a new one is needed once the conflict has cleared, after the {COOL:.1f} s cool-down"
+    ) in out.events
 
 
 def test_a_crank_reaching_exactly_idle_speed_hands_over_and_is_ready_there() -> None:
@@ -400,7 +405,9 @@ def test_an_unexpected_start_counts_from_exactly_the_engagement_speed_and_above_
     low, limit = P.starter.pinion_engage_speed_max_rpm, P.engine.unexpected_start_speed_rpm
     assert n.update(inputs(t_s=1000.125, engine_speed_rpm=low, start_phase=StartPhase.IDLE)).state is EssState.STOPPING  # run down
     assert n.update(inputs(t_s=1000.25, engine_speed_rpm=limit, start_phase=StartPhase.IDLE)).state is EssState.STOPPING  # at the limit
-    out = n.update(inputs(t_s=1000.375, engine_speed_rpm=limit + 1.0, start_phase=StartPhase.IDLE))
+    # above it: a FAULT once the speed has stayed there for the confirmation time (a reading spike is not a start)
+    assert n.update(inputs(t_s=1000.375, engine_speed_rpm=limit + 1.0, start_phase=StartPhase.IDLE)).state is EssState.STOPPING
+    out = n.update(inputs(t_s=1000.375 + P.engine.unexpected_start_confirm_s, engine_speed_rpm=limit + 1.0, start_phase=StartPhase.IDLE))
     assert out.state is EssState.FAULT and out.engine_request == "off" and not out.starter_permitted
 
 
