@@ -22,8 +22,8 @@ Fault by fault (the words of SUP_ESS_STATUS and the ESS state machine, as DTCs):
 * ``<message>_invalid``: a frame of the message was rejected (CRC, counter, range) within the
   node's ``invalid_hold_s``.
 * ``identifier_conflict``: the node's identifier-conflict flag.
-* ``unexpected_engine_start``: the ESS saw the engine turn with no start commanded (its FAULT
-  event); latched while the ESS stays in FAULT.
+* ``unexpected_engine_start``: the ESS saw the engine turn, or the plant's starter feedback, with
+  no start commanded (its FAULT event); latched while the ESS stays in FAULT.
 """
 
 from __future__ import annotations
@@ -70,6 +70,15 @@ def start_failure_kind(reason: str) -> str:
     return "start_failed_envelope"
 
 
+# the ESS state machine's FAULT transitions for a start nobody here commanded (its events read
+# "<STATE> -> FAULT: <why>", supervisor/stop_start/controller.py _watch_unexpected_start/_watch_starter)
+_UNCOMMANDED = ("-> FAULT: unexpected start", "-> FAULT: starter engaged with no start commanded")
+
+
+def _uncommanded_start(event: str) -> bool:
+    return any(w in event for w in _UNCOMMANDED)
+
+
 def supervisor_faults(v: SupervisorView, previous: frozenset[str] = frozenset()) -> frozenset[str]:
     """The faults present at this tick (the module text says which and why)."""
     out: set[str] = set()
@@ -89,9 +98,7 @@ def supervisor_faults(v: SupervisorView, previous: frozenset[str] = frozenset())
             out.add(input_fault(m, "invalid"))
     if v.id_conflict:
         out.add("identifier_conflict")
-    if v.ess_state is EssState.FAULT and (
-        "unexpected_engine_start" in previous or any(e.startswith("unexpected start") for e in v.events)
-    ):
+    if v.ess_state is EssState.FAULT and ("unexpected_engine_start" in previous or any(_uncommanded_start(e) for e in v.events)):
         out.add("unexpected_engine_start")
     return frozenset(out)
 
