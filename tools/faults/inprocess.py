@@ -189,7 +189,7 @@ def case_forged_engine_cmd(attack_s: float = 2.0, after_s: float = 2.0) -> CaseR
         nonlocal sent
         if sender != "SUPERVISOR" or msg.arbitration_id != cmd_id:
             return []
-        f = ts.forge_next(msg, SolenoidCmd=1, StarterMode=1, StarterTorqueCmd=40.0, InjectionEnable=1, FuelMassCmd=40.0)
+        f = ts.forge_next(msg, **FORGED_COMMAND)
         return [f]
 
     def counting(msg: can.Message, sender: str) -> list[can.Message]:
@@ -251,6 +251,8 @@ def case_forged_engine_cmd(attack_s: float = 2.0, after_s: float = 2.0) -> CaseR
 
 #: the forged operator: lock lever released, boom lever pulled ("operator active": an ESS restart)
 FORGED_OPERATOR = {"LockLever": 0, "JoyRightY": 0.6}
+# a forged SUP_ENGINE_CMD: battery starter, solenoid on, 40 N m and full injection (in process and across processes)
+FORGED_COMMAND = {"SolenoidCmd": 1, "StarterMode": 1, "StarterTorqueCmd": 40.0, "InjectionEnable": 1, "FuelMassCmd": 40.0}
 
 
 def case_forged_operator(stream: bool, attack_s: float = 1.0, after_s: float = 7.0) -> CaseResult:

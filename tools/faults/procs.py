@@ -28,7 +28,7 @@ from typing import Any
 import can
 
 from ess.messages import COUNTER_SIGNAL, load_codec
-from tools.faults.inprocess import DRIVEN_RPM, FORGED_OPERATOR, CaseResult
+from tools.faults.inprocess import DRIVEN_RPM, FORGED_COMMAND, FORGED_OPERATOR, CaseResult
 from tools.process_pair import UDP_ARGS, NetNamespace, PairResult, module_argv, run_pair
 
 
@@ -99,6 +99,23 @@ def forger(channel: str, attack_frames: int, out: str | None, max_wall_s: float,
         stop = True
 
     signal.signal(signal.SIGTERM, _stop)
+
+    def send(frame_id: int, payload: bytes) -> None:
+        """One foreign frame (remembered, so its own loop-back is not taken for a genuine one)."""
+        nonlocal sent
+        mine.add(payload)
+        try:
+            bus.send(can.Message(arbitration_id=frame_id, is_extended_id=True, data=payload))
+            sent += 1
+        except (can.CanError, OSError):
+            pass
+
+    def forged(md, checked, overrides: dict[str, float]) -> bytes:
+        """The genuine frame's signals with ``overrides``, counter + 1 and a valid CRC."""
+        v = {k: x for k, x in checked[0].items() if k not in ("Crc", COUNTER_SIGNAL)}
+        v.update(overrides)
+        return codec.encode(md.name, v, (int(checked[0][COUNTER_SIGNAL]) + 1) & 0xF)
+
     t_end = time.monotonic() + max_wall_s
     try:
         while not stop and time.monotonic() < t_end:
@@ -120,12 +137,7 @@ def forger(channel: str, attack_frames: int, out: str | None, max_wall_s: float,
                             flood_random += 1
                         else:
                             payload = bytes([data[0] ^ 0x5A]) + data[1:]
-                        mine.add(payload)
-                        try:
-                            bus.send(can.Message(arbitration_id=crank.frame_id, is_extended_id=True, data=payload))
-                            sent += 1
-                        except (can.CanError, OSError):
-                            pass
+                        send(crank.frame_id, payload)
                 continue
             if mode == "forge_operator":
                 if msg.arbitration_id == crank.frame_id:
@@ -143,16 +155,10 @@ def forger(channel: str, attack_frames: int, out: str | None, max_wall_s: float,
                     if checked is None:
                         continue
                     seen_cmd += 1
-                    v = {k: x for k, x in checked[0].items() if k not in ("Crc", COUNTER_SIGNAL)}
-                    v.update(FORGED_OPERATOR)
-                    payload = codec.encode("PLANT_OPERATOR", v, (int(checked[0][COUNTER_SIGNAL]) + 1) & 0xF)
-                    mine.add(payload)
-                    try:
-                        bus.send(can.Message(arbitration_id=operator.frame_id, is_extended_id=True, data=payload))
-                        sent += 1
+                    before = sent
+                    send(operator.frame_id, forged(operator, checked, FORGED_OPERATOR))
+                    if sent > before:
                         forged_at_step.append(plant_step)
-                    except (can.CanError, OSError):
-                        pass
                 continue
             if msg.arbitration_id == status.frame_id and armed_at is None:
                 checked = codec.check_and_decode(status, data)
@@ -163,15 +169,7 @@ def forger(channel: str, attack_frames: int, out: str | None, max_wall_s: float,
                 if checked is None:
                     continue
                 seen_cmd += 1
-                v = {k: x for k, x in checked[0].items() if k not in ("Crc", COUNTER_SIGNAL)}
-                v.update(SolenoidCmd=1, StarterMode=1, StarterTorqueCmd=40.0, InjectionEnable=1, FuelMassCmd=40.0)
-                payload = codec.encode("SUP_ENGINE_CMD", v, (int(checked[0][COUNTER_SIGNAL]) + 1) & 0xF)
-                mine.add(payload)
-                try:
-                    bus.send(can.Message(arbitration_id=cmd.frame_id, is_extended_id=True, data=payload))
-                    sent += 1
-                except (can.CanError, OSError):
-                    pass
+                send(cmd.frame_id, forged(cmd, checked, FORGED_COMMAND))
     finally:
         bus.shutdown()
     if out:
