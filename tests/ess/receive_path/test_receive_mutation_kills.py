@@ -162,3 +162,20 @@ def test_a_receiver_built_without_config_holds_like_config_bus_toml() -> None:
     sup = Receiver(CODEC, own_sender="SUPERVISOR")
     assert sup.receive(Transmitter(CODEC).frame(NAME, CMD, 3.0), now=3.0).reason == "id_conflict"  # type: ignore[union-attr]
     assert sup.conflict(4.0) and not sup.conflict(4.0001)
+
+
+# --------------------------------------------------------------------------- 11-bit and 29-bit identifiers
+
+
+def test_an_11_bit_frame_is_unknown_even_after_the_29_bit_identifier_of_that_number_was_received() -> None:
+    """An 11-bit identifier is another identifier than the 29-bit one of the same number: a known
+    29-bit message received first (so the receive path has looked its identifier up) does not make
+    an 11-bit frame with that number - which no node of ours sends - one of its frames."""
+    tx = Transmitter(CODEC)
+    rx = Receiver(CODEC, counter_fault_limit=100)
+    assert isinstance(rx.receive(tx.frame(NAME, CMD, 0.0)), Decoded)
+    nxt = tx.frame(NAME, CMD, 0.1)  # a valid next frame (counter and CRC), sent as 11 bits
+    std = can.Message(arbitration_id=ID, data=bytes(nxt.data), is_extended_id=False, timestamp=0.1, check=False)
+    assert rx.receive(std) == Rejected("unknown_id", ID, 0.1, None, "")
+    assert rx.accepted[NAME] == 1 and rx.rejected == {(f"0x{ID:X}", "unknown_id"): 1}
+    assert isinstance(rx.receive(nxt), Decoded)  # the same bytes as the 29-bit frame are still ours
