@@ -8,9 +8,9 @@ without the re-fire flag, a latched state with the engine at idle)."""
 
 from __future__ import annotations
 
-from supervisor.codes import EssState, InhibitReason, RestartReason, StartPhase, describe_inhibit
+from supervisor.codes import EssState, InhibitReason, KeySwitch, RestartReason, StartPhase, describe_inhibit
 from supervisor.stop_start.controller import EssController
-from ess_support import inputs, params, running, stopped
+from ess_support import DT, inputs, params, running, stopped
 
 P = params()
 IDLE_MIN = P.engine.idle_speed_min_rpm  # 800
@@ -519,3 +519,44 @@ def test_the_step_that_stops_reports_the_inhibits_of_the_state_it_entered() -> N
         assert t < 60.0
     assert out is not None and out.state is EssState.STOPPING and out.stops == 1
     assert InhibitReason.STOPS_PER_HOUR_CAP in out.inhibit
+
+
+# --------------------------------------------------------------------------- found by the run at 8804a28
+# (the starter-feedback FAULT, the conflict-cut crank that is not retried)
+
+
+def test_a_crank_cut_by_a_conflict_says_once_that_the_triggers_are_not_evaluated_while_it_holds() -> None:
+    """Back in STOPPED after a conflict cut the crank, the next step with the conflict still on
+    says why no restart is evaluated - once (the words of a withheld restart start afresh there)."""
+    c, t = stopped()
+    req = {"engine_speed_rpm": 0.0, "lock_lever_engaged": False, "joystick_right_y": 0.6, "start_phase": StartPhase.IDLE}
+    out = c.update(inputs(t_s=t + DT, **req))
+    assert out.state is EssState.CRANKING
+    out = c.update(inputs(t_s=t + 2 * DT, engine_speed_rpm=150.0, lock_lever_engaged=False, start_phase=StartPhase.CRANKING, id_conflict=True))
+    assert out.state is EssState.STOPPED and out.failed_starts == 1
+    said = "restart triggers not evaluated: identifier conflict (ESS decisions frozen)"
+    out = c.update(inputs(t_s=t + 3 * DT, **req, id_conflict=True))
+    assert out.state is EssState.STOPPED and said in out.events
+    out = c.update(inputs(t_s=t + 4 * DT, **req, id_conflict=True))
+    assert out.state is EssState.STOPPED and said not in out.events
+
+
+def test_the_starter_feedback_fault_names_the_configured_release_time() -> None:
+    p = params(**{"starter.starter_feedback_release_s": 0.6})
+    c, t = stopped(p)
+    out = c.update(inputs(t_s=t + 1.0, engine_speed_rpm=0.0, start_phase=StartPhase.IDLE, starter_feedback=True))
+    assert out.state is EssState.FAULT
+    assert any("beyond the 600 ms release time; fuel off, starter off" in e for e in out.events), out.events
+
+
+def test_an_adopted_controller_counts_the_release_time_from_its_adoption_not_its_first_update() -> None:
+    """The node sends the safe command from its first usable inputs (adopt): starter feedback more
+    than the release time after them is a starter nobody commanded, whenever the first update
+    comes."""
+    exact = 2.0**-4  # a release time binary floats hold exactly
+    p = params(**{"starter.starter_feedback_release_s": exact})
+    c = EssController(p)
+    c.restore(None, 32.0)
+    assert c.adopt(inputs(t_s=32.0, key=KeySwitch.RUN, **still)) is not None
+    out = c.update(inputs(t_s=32.0 + exact + 2.0**-10, key=KeySwitch.RUN, starter_feedback=True, **still))
+    assert out.state is EssState.FAULT and out.engine_request == "off"
