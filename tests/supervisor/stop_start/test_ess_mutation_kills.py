@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from supervisor.codes import EssState, InhibitReason, KeySwitch, RestartReason, StartPhase, describe_inhibit
 from supervisor.stop_start.controller import EssController
+from supervisor.stop_start.records import EssOutputs
 from ess_support import DT, inputs, params, running, stopped
 
 P = params()
@@ -560,3 +561,54 @@ def test_an_adopted_controller_counts_the_release_time_from_its_adoption_not_its
     assert c.adopt(inputs(t_s=32.0, key=KeySwitch.RUN, **still)) is not None
     out = c.update(inputs(t_s=32.0 + exact + 2.0**-10, key=KeySwitch.RUN, starter_feedback=True, **still))
     assert out.state is EssState.FAULT and out.engine_request == "off"
+
+
+def test_a_key_start_cut_by_a_conflict_says_why_the_held_key_does_not_crank_again() -> None:
+    """Back in KEY_OFF after a conflict cut the key start, the key still held in START: the next
+    step says the key start is refused, and why (the conflict), once."""
+    c = EssController(P)
+    c.update(inputs(t_s=0.0, **still))
+    assert c.update(inputs(t_s=DT, key=KeySwitch.START, **still)).state is EssState.CRANKING
+    out = c.update(inputs(t_s=2 * DT, key=KeySwitch.START, engine_speed_rpm=120.0, start_phase=StartPhase.CRANKING, id_conflict=True))
+    assert out.state is EssState.KEY_OFF and out.failed_starts == 1
+    out = c.update(inputs(t_s=3 * DT, key=KeySwitch.START, id_conflict=True, **still))
+    assert out.state is EssState.KEY_OFF
+    refused = [e for e in out.events if e.startswith("key start refused")]
+    assert len(refused) == 1 and "identifier conflict=True" in refused[0], out.events
+    out = c.update(inputs(t_s=4 * DT, key=KeySwitch.START, id_conflict=True, **still))
+    assert not any(e.startswith("key start refused") for e in out.events)
+
+
+_TICK = 2.0**-9  # a sample period binary floats hold exactly (~2 ms)
+
+
+def _turned_after_rest(rest_rpm: float, rest_s: float) -> EssOutputs:
+    """STOPPED, the engine still at ``rest_rpm`` for ``rest_s`` (sampled every _TICK from a time
+    binary floats hold exactly), then turned at 60 rpm - above the at-rest speed (50 rpm), below
+    the run-down one (200 rpm) for up to 0.1 s: the decision that ends in FAULT, else the last one."""
+    c, t = stopped()
+    base = float(int(t) + 2)
+    c.update(inputs(t_s=base - _TICK, engine_speed_rpm=40.0, start_phase=StartPhase.IDLE))  # not still: no rest yet
+    k = 0
+    while k * _TICK <= rest_s:
+        out = c.update(inputs(t_s=base + k * _TICK, engine_speed_rpm=rest_rpm, start_phase=StartPhase.IDLE))
+        assert out.state is EssState.STOPPED
+        k += 1
+    for j in range(int(0.1 / _TICK)):
+        out = c.update(inputs(t_s=base + (k + j) * _TICK, engine_speed_rpm=60.0, start_phase=StartPhase.IDLE))
+        if out.state is EssState.FAULT:
+            break
+    return out
+
+
+def test_an_engine_at_rest_for_exactly_the_at_rest_time_is_at_rest() -> None:
+    assert P.engine.at_rest_time_s == 0.5 and P.engine.unexpected_start_at_rest_speed_rpm < 60.0 < P.engine.unexpected_start_speed_rpm
+    out = _turned_after_rest(0.0, P.engine.at_rest_time_s)  # the last still sample exactly at_rest_time_s after the first
+    assert out.state is EssState.FAULT and out.engine_request == "off"
+    assert any("after it had been at rest for 0.5 s" in e for e in out.events), out.events
+    assert _turned_after_rest(0.0, P.engine.at_rest_time_s - _TICK).state is EssState.STOPPED  # one sample short: not at rest
+
+
+def test_an_engine_exactly_at_the_stopped_speed_is_at_rest() -> None:
+    out = _turned_after_rest(P.engine.engine_stopped_speed_max_rpm, P.engine.at_rest_time_s + 0.1)
+    assert out.state is EssState.FAULT and any("after it had been at rest" in e for e in out.events), out.events
