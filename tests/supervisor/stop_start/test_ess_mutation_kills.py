@@ -612,3 +612,30 @@ def test_an_engine_at_rest_for_exactly_the_at_rest_time_is_at_rest() -> None:
 def test_an_engine_exactly_at_the_stopped_speed_is_at_rest() -> None:
     out = _turned_after_rest(P.engine.engine_stopped_speed_max_rpm, P.engine.at_rest_time_s + 0.1)
     assert out.state is EssState.FAULT and any("after it had been at rest" in e for e in out.events), out.events
+
+
+def _turning_from(t_over: float) -> EssController:
+    """KEY_OFF with the key in run, the engine still at t_over - 1, then turning at 250 rpm (above
+    the run-down limit, 200 rpm, below idle) from ``t_over``."""
+    c = EssController(P)
+    assert c.update(inputs(t_s=t_over - 1.0, **still)).state is EssState.KEY_OFF
+    assert c.update(inputs(t_s=t_over, engine_speed_rpm=250.0, start_phase=StartPhase.IDLE)).state is EssState.KEY_OFF
+    return c
+
+
+def test_an_unexpected_start_is_confirmed_at_exactly_the_confirm_time_less_its_tolerance() -> None:
+    # the rule: turning for unexpected_start_confirm_s, less 1 ns for sampled times (10 periods of
+    # 2 ms add up to a little under 20 ms in floats); at that very edge the start is confirmed
+    edge = P.engine.unexpected_start_confirm_s - 1e-9
+    c = _turning_from(0.0)
+    out = c.update(inputs(t_s=edge, engine_speed_rpm=250.0, start_phase=StartPhase.IDLE))
+    assert out.state is EssState.FAULT and out.engine_request == "off"
+    c = _turning_from(0.0)
+    assert c.update(inputs(t_s=edge - 1e-6, engine_speed_rpm=250.0, start_phase=StartPhase.IDLE)).state is EssState.KEY_OFF
+
+
+def test_the_unexpected_start_fault_says_how_long_the_engine_turned() -> None:
+    c = _turning_from(16.0)
+    out = c.update(inputs(t_s=16.75, engine_speed_rpm=250.0, start_phase=StartPhase.IDLE))  # a sample 750 ms later
+    assert out.state is EssState.FAULT
+    assert any("engine turning at 250 rpm > 200 rpm for 750 ms in KEY_OFF after it had run down" in e for e in out.events), out.events
