@@ -639,3 +639,12 @@ def test_the_unexpected_start_fault_says_how_long_the_engine_turned() -> None:
     out = c.update(inputs(t_s=16.75, engine_speed_rpm=250.0, start_phase=StartPhase.IDLE))  # a sample 750 ms later
     assert out.state is EssState.FAULT
     assert any("engine turning at 250 rpm > 200 rpm for 750 ms in KEY_OFF after it had run down" in e for e in out.events), out.events
+
+
+def test_an_engine_found_turning_that_this_controller_never_saw_run_down_is_no_unexpected_start() -> None:
+    """The run-down rule needs the run-down: a new controller (no adoption) that finds the engine
+    turning at 250 rpm with the key in run - the driver's coasting engine - waits in KEY_OFF."""
+    c = EssController(P)
+    for k in range(5):
+        out = c.update(inputs(t_s=0.05 * k, engine_speed_rpm=250.0, start_phase=StartPhase.IDLE))
+        assert out.state is EssState.KEY_OFF and out.engine_request == "off", out.events
