@@ -8,9 +8,10 @@ without the re-fire flag, a latched state with the engine at idle)."""
 
 from __future__ import annotations
 
-from supervisor.codes import EssState, InhibitReason, RestartReason, StartPhase, describe_inhibit
+from supervisor.codes import EssState, InhibitReason, KeySwitch, RestartReason, StartPhase, describe_inhibit
 from supervisor.stop_start.controller import EssController
-from ess_support import inputs, params, running, stopped
+from supervisor.stop_start.records import EssOutputs
+from ess_support import DT, inputs, params, running, stopped
 
 P = params()
 IDLE_MIN = P.engine.idle_speed_min_rpm  # 800
@@ -519,3 +520,131 @@ def test_the_step_that_stops_reports_the_inhibits_of_the_state_it_entered() -> N
         assert t < 60.0
     assert out is not None and out.state is EssState.STOPPING and out.stops == 1
     assert InhibitReason.STOPS_PER_HOUR_CAP in out.inhibit
+
+
+# --------------------------------------------------------------------------- found by the run at 8804a28
+# (the starter-feedback FAULT, the conflict-cut crank that is not retried)
+
+
+def test_a_crank_cut_by_a_conflict_says_once_that_the_triggers_are_not_evaluated_while_it_holds() -> None:
+    """Back in STOPPED after a conflict cut the crank, the next step with the conflict still on
+    says why no restart is evaluated - once (the words of a withheld restart start afresh there)."""
+    c, t = stopped()
+    req = {"engine_speed_rpm": 0.0, "lock_lever_engaged": False, "joystick_right_y": 0.6, "start_phase": StartPhase.IDLE}
+    out = c.update(inputs(t_s=t + DT, **req))
+    assert out.state is EssState.CRANKING
+    out = c.update(inputs(t_s=t + 2 * DT, engine_speed_rpm=150.0, lock_lever_engaged=False, start_phase=StartPhase.CRANKING, id_conflict=True))
+    assert out.state is EssState.STOPPED and out.failed_starts == 1
+    said = "restart triggers not evaluated: identifier conflict (ESS decisions frozen)"
+    out = c.update(inputs(t_s=t + 3 * DT, **req, id_conflict=True))
+    assert out.state is EssState.STOPPED and said in out.events
+    out = c.update(inputs(t_s=t + 4 * DT, **req, id_conflict=True))
+    assert out.state is EssState.STOPPED and said not in out.events
+
+
+def test_the_starter_feedback_fault_names_the_configured_release_time() -> None:
+    p = params(**{"starter.starter_feedback_release_s": 0.6})
+    c, t = stopped(p)
+    out = c.update(inputs(t_s=t + 1.0, engine_speed_rpm=0.0, start_phase=StartPhase.IDLE, starter_feedback=True))
+    assert out.state is EssState.FAULT
+    assert any("beyond the 600 ms release time; fuel off, starter off" in e for e in out.events), out.events
+
+
+def test_an_adopted_controller_counts_the_release_time_from_its_adoption_not_its_first_update() -> None:
+    """The node sends the safe command from its first usable inputs (adopt): starter feedback more
+    than the release time after them is a starter nobody commanded, whenever the first update
+    comes."""
+    exact = 2.0**-4  # a release time binary floats hold exactly
+    p = params(**{"starter.starter_feedback_release_s": exact})
+    c = EssController(p)
+    c.restore(None, 32.0)
+    assert c.adopt(inputs(t_s=32.0, key=KeySwitch.RUN, **still)) is not None
+    out = c.update(inputs(t_s=32.0 + exact + 2.0**-10, key=KeySwitch.RUN, starter_feedback=True, **still))
+    assert out.state is EssState.FAULT and out.engine_request == "off"
+
+
+def test_a_key_start_cut_by_a_conflict_says_why_the_held_key_does_not_crank_again() -> None:
+    """Back in KEY_OFF after a conflict cut the key start, the key still held in START: the next
+    step says the key start is refused, and why (the conflict), once."""
+    c = EssController(P)
+    c.update(inputs(t_s=0.0, **still))
+    assert c.update(inputs(t_s=DT, key=KeySwitch.START, **still)).state is EssState.CRANKING
+    out = c.update(inputs(t_s=2 * DT, key=KeySwitch.START, engine_speed_rpm=120.0, start_phase=StartPhase.CRANKING, id_conflict=True))
+    assert out.state is EssState.KEY_OFF and out.failed_starts == 1
+    out = c.update(inputs(t_s=3 * DT, key=KeySwitch.START, id_conflict=True, **still))
+    assert out.state is EssState.KEY_OFF
+    refused = [e for e in out.events if e.startswith("key start refused")]
+    assert len(refused) == 1 and "identifier conflict=True" in refused[0], out.events
+    out = c.update(inputs(t_s=4 * DT, key=KeySwitch.START, id_conflict=True, **still))
+    assert not any(e.startswith("key start refused") for e in out.events)
+
+
+_TICK = 2.0**-9  # a sample period binary floats hold exactly (~2 ms)
+
+
+def _turned_after_rest(rest_rpm: float, rest_s: float) -> EssOutputs:
+    """STOPPED, the engine still at ``rest_rpm`` for ``rest_s`` (sampled every _TICK from a time
+    binary floats hold exactly), then turned at 60 rpm - above the at-rest speed (50 rpm), below
+    the run-down one (200 rpm) for up to 0.1 s: the decision that ends in FAULT, else the last one."""
+    c, t = stopped()
+    base = float(int(t) + 2)
+    c.update(inputs(t_s=base - _TICK, engine_speed_rpm=40.0, start_phase=StartPhase.IDLE))  # not still: no rest yet
+    k = 0
+    while k * _TICK <= rest_s:
+        out = c.update(inputs(t_s=base + k * _TICK, engine_speed_rpm=rest_rpm, start_phase=StartPhase.IDLE))
+        assert out.state is EssState.STOPPED
+        k += 1
+    for j in range(int(0.1 / _TICK)):
+        out = c.update(inputs(t_s=base + (k + j) * _TICK, engine_speed_rpm=60.0, start_phase=StartPhase.IDLE))
+        if out.state is EssState.FAULT:
+            break
+    return out
+
+
+def test_an_engine_at_rest_for_exactly_the_at_rest_time_is_at_rest() -> None:
+    assert P.engine.at_rest_time_s == 0.5 and P.engine.unexpected_start_at_rest_speed_rpm < 60.0 < P.engine.unexpected_start_speed_rpm
+    out = _turned_after_rest(0.0, P.engine.at_rest_time_s)  # the last still sample exactly at_rest_time_s after the first
+    assert out.state is EssState.FAULT and out.engine_request == "off"
+    assert any("after it had been at rest for 0.5 s" in e for e in out.events), out.events
+    assert _turned_after_rest(0.0, P.engine.at_rest_time_s - _TICK).state is EssState.STOPPED  # one sample short: not at rest
+
+
+def test_an_engine_exactly_at_the_stopped_speed_is_at_rest() -> None:
+    out = _turned_after_rest(P.engine.engine_stopped_speed_max_rpm, P.engine.at_rest_time_s + 0.1)
+    assert out.state is EssState.FAULT and any("after it had been at rest" in e for e in out.events), out.events
+
+
+def _turning_from(t_over: float) -> EssController:
+    """KEY_OFF with the key in run, the engine still at t_over - 1, then turning at 250 rpm (above
+    the run-down limit, 200 rpm, below idle) from ``t_over``."""
+    c = EssController(P)
+    assert c.update(inputs(t_s=t_over - 1.0, **still)).state is EssState.KEY_OFF
+    assert c.update(inputs(t_s=t_over, engine_speed_rpm=250.0, start_phase=StartPhase.IDLE)).state is EssState.KEY_OFF
+    return c
+
+
+def test_an_unexpected_start_is_confirmed_at_exactly_the_confirm_time_less_its_tolerance() -> None:
+    # the rule: turning for unexpected_start_confirm_s, less 1 ns for sampled times (10 periods of
+    # 2 ms add up to a little under 20 ms in floats); at that very edge the start is confirmed
+    edge = P.engine.unexpected_start_confirm_s - 1e-9
+    c = _turning_from(0.0)
+    out = c.update(inputs(t_s=edge, engine_speed_rpm=250.0, start_phase=StartPhase.IDLE))
+    assert out.state is EssState.FAULT and out.engine_request == "off"
+    c = _turning_from(0.0)
+    assert c.update(inputs(t_s=edge - 1e-6, engine_speed_rpm=250.0, start_phase=StartPhase.IDLE)).state is EssState.KEY_OFF
+
+
+def test_the_unexpected_start_fault_says_how_long_the_engine_turned() -> None:
+    c = _turning_from(16.0)
+    out = c.update(inputs(t_s=16.75, engine_speed_rpm=250.0, start_phase=StartPhase.IDLE))  # a sample 750 ms later
+    assert out.state is EssState.FAULT
+    assert any("engine turning at 250 rpm > 200 rpm for 750 ms in KEY_OFF after it had run down" in e for e in out.events), out.events
+
+
+def test_an_engine_found_turning_that_this_controller_never_saw_run_down_is_no_unexpected_start() -> None:
+    """The run-down rule needs the run-down: a new controller (no adoption) that finds the engine
+    turning at 250 rpm with the key in run - the driver's coasting engine - waits in KEY_OFF."""
+    c = EssController(P)
+    for k in range(5):
+        out = c.update(inputs(t_s=0.05 * k, engine_speed_rpm=250.0, start_phase=StartPhase.IDLE))
+        assert out.state is EssState.KEY_OFF and out.engine_request == "off", out.events
