@@ -207,6 +207,9 @@ class StopFlag:
         signal.signal(signal.SIGTERM, handler)
 
 
+MAX_LATE_FRAMES = 64  #: J1939-only frames J1939Port.recv takes past its deadline before it returns (a flood bound)
+
+
 class J1939Port:
     """A bus process's J1939 citizenship on an open bus: the thin I/O loop around
     :class:`ess.j1939.netlayer.NetworkLayer` (which is clock-free; this passes ``clock()``, the
@@ -249,6 +252,7 @@ class J1939Port:
     def recv(self, timeout: float) -> can.Message | None:
         clock, layer = self.clock, self.layer
         deadline = clock() + timeout
+        late = 0  # J1939-only frames taken after the deadline
         while True:
             self.service()
             rem = deadline - clock()
@@ -266,7 +270,12 @@ class J1939Port:
                 self._log()
             if mapped is None:
                 if rem <= 0.0:
-                    # a zero timeout reads what is queued: go on while frames come
+                    # a zero timeout reads what is queued: go on while frames come - but a stream of
+                    # J1939-only frames (a request flood) cannot hold the loop: after MAX_LATE_FRAMES
+                    # the caller gets None and goes on with its own work (a silent tick, its timers)
+                    late += 1
+                    if late > MAX_LATE_FRAMES:
+                        return None
                     deadline = clock()
                 continue
             if mapped != msg.arbitration_id:
